@@ -72,6 +72,9 @@ PAPER: dict = {
     "eps_end": 0.1,
     "eps_decay_episodes": 100.0,
     "noise_std": 0.1,
+    "lr_final": 1.0,  # 1 = constant learning rates (the paper)
+    "noise_final": 1.0,  # 1 = constant Gaussian exploration std
+    "ou_theta": 0.15,  # exploration "ou": mean reversion (correlation ~1/theta steps)
     "target_noise": 0.2,
     "target_noise_clip": 0.5,
 }
@@ -119,7 +122,7 @@ STATIC = {
 NUMERIC = {
     "actor_lr", "critic_lr", "tau", "gamma", "critic_l1", "critic_l2", "actor_l2",
     "eps_start", "eps_end", "eps_decay_episodes", "noise_std", "target_noise",
-    "target_noise_clip",
+    "target_noise_clip", "lr_final", "noise_final", "ou_theta",
 }
 
 _INT_MIN1 = {"episode_length", "num_envs", "batch_size", "buffer_size", "updates_per_iter",
@@ -127,12 +130,13 @@ _INT_MIN1 = {"episode_length", "num_envs", "batch_size", "buffer_size", "updates
              "policy_delay"}
 _INT_MIN0 = {"action_layer", "warmup_steps", "task_pool", "lesion_seed"}
 _BOOL = {"batch_norm", "td3"}
-_CHOICES = {"init": ("paper", "lecun"), "exploration": ("eps", "gaussian"),
+_CHOICES = {"init": ("paper", "lecun"), "exploration": ("eps", "gaussian", "ou"),
             "replay": ("brax", "ring")}
 _POSITIVE = {"actor_lr", "critic_lr", "tau", "target_noise_clip"}
 _NONNEG = {"critic_l1", "critic_l2", "actor_l2", "eps_decay_episodes", "noise_std",
            "target_noise"}
-_UNIT = {"eps_start", "eps_end", "tau"}
+_UNIT = {"eps_start", "eps_end", "tau", "lr_final", "noise_final"}
+_POSITIVE_UNIT = {"ou_theta"}
 
 
 def env_fields() -> list[str]:
@@ -221,6 +225,8 @@ def validate(s: dict) -> dict:
                     raise InputError(f"{k}: got {x}, allowed >= 0")
                 if k in _UNIT and not (0 <= x <= 1):
                     raise InputError(f"{k}: got {x}, allowed 0..1")
+                if k in _POSITIVE_UNIT and not (0 < x <= 1):
+                    raise InputError(f"{k}: got {x}, allowed 0 < {k} <= 1")
                 if k == "gamma" and not (0 <= x < 1):
                     raise InputError(f"gamma: got {x}, allowed 0 <= gamma < 1")
             s[k] = float(v) if not isinstance(v, (list, tuple)) else v

@@ -50,6 +50,9 @@ from flax import struct
 from lapjax.agents.ddpg import (
     DDPG,
     AgentState,
+    cosine_scale,
+    linear_scale,
+    ou_step,
     NetworkSpec,
     Transition,
     UpdateHParams,
@@ -76,7 +79,7 @@ class TrainConfig:
     """Static choices (network shape, buffer, schedule); hashable."""
 
     network: NetworkSpec = NetworkSpec()
-    exploration: str = "eps"  # "eps" | "gaussian"
+    exploration: str = "eps"  # "eps" | "gaussian" | "ou"
     num_envs: int = 1
     batch_size: int = 16
     buffer_size: int = 60_000
@@ -99,9 +102,9 @@ class TrainConfig:
             raise ValueError(
                 f"buffer_size: got {self.buffer_size}, must be >= num_envs ({self.num_envs})"
             )
-        if self.exploration not in ("eps", "gaussian"):
+        if self.exploration not in ("eps", "gaussian", "ou"):
             raise ValueError(
-                f"exploration: got {self.exploration!r}, allowed 'eps' or 'gaussian'"
+                f"exploration: got {self.exploration!r}, allowed 'eps', 'gaussian' or 'ou'"
             )
 
     @property
@@ -122,6 +125,9 @@ class HParams:
     eps_end: Array
     eps_decay_episodes: Array
     noise_std: Array
+    lr_final: Array  # learning rates anneal (cosine) to this fraction at the last iteration
+    noise_final: Array  # Gaussian exploration std anneals (linearly) to this fraction
+    ou_theta: Array  # mean reversion of the "ou" exploration noise (1 = white)
     env: PyTree  # the environment's EnvParams
 
 
@@ -134,6 +140,7 @@ class TrainState:
     env_state: PyTree  # brax State, leading axis num_envs
     ep_return: Array  # (num_envs,)
     ep_steps: Array  # (num_envs,) int32
+    noise: Array  # (num_envs, action_size) unit-variance "ou" exploration state (else unused)
     episodes: Array  # () int32, completed episodes (all envs)
     env_steps: Array  # () int32
     updates: Array  # () int32
@@ -183,20 +190,28 @@ def make_train(config: TrainConfig, env) -> Trainer:
     get_min_steps = min_steps_fn(env)
 
     def init(key: Array, hp: HParams) -> TrainState:
-        k_agent, k_buf, k_env, key = jax.random.split(key, 4)
+        k_agent, k_buf, k_env, k_noise, key = jax.random.split(key, 5)
         return TrainState(
             agent=agent.init(k_agent, hp.update),
             buffer=buffer.init(k_buf),
             env_state=v_reset(hp.env, jax.random.split(k_env, n)),
             ep_return=jnp.zeros((n,), jnp.float32),
             ep_steps=jnp.zeros((n,), jnp.int32),
+            noise=jax.random.normal(k_noise, (n, env.action_size), jnp.float32),
             episodes=jnp.zeros((), jnp.int32),
             env_steps=jnp.zeros((), jnp.int32),
             updates=jnp.zeros((), jnp.int32),
             key=key,
         )
 
+    def _progress(i: Array) -> Array:
+        return i.astype(jnp.float32) / jnp.float32(max(cfg.total_iters - 1, 1))
+
     def _update_phase(ts: TrainState, hp: HParams, i: Array, key: Array):
+        lr_scale = cosine_scale(_progress(i), hp.lr_final)
+        upd = hp.update.replace(actor_lr=hp.update.actor_lr * lr_scale,
+                                critic_lr=hp.update.critic_lr * lr_scale)
+
         def one(carry, j):
             agent_state, buf = carry
             buf, batch = buffer.sample_internal(buf)
@@ -205,7 +220,7 @@ def make_train(config: TrainConfig, env) -> Trainer:
             if cfg.network.policy_delay == 1:
                 do_actor = True
             agent_state, info = agent.update(
-                agent_state, batch, hp.update, jax.random.fold_in(key, j), do_actor
+                agent_state, batch, upd, jax.random.fold_in(key, j), do_actor
             )
             return (agent_state, buf), info
 
@@ -240,7 +255,12 @@ def make_train(config: TrainConfig, env) -> Trainer:
         mu = agent.policy(ts.agent.actor, obs)
         eps = linear_epsilon(ts.episodes.astype(jnp.float32), hp.eps_start, hp.eps_end,
                              hp.eps_decay_episodes)
-        action = explore(mu, k_act, cfg.exploration, eps, hp.noise_std)
+        noise_std = hp.noise_std * linear_scale(_progress(i), hp.noise_final)
+        noise = ts.noise
+        if cfg.exploration == "ou":
+            k_act, k_ou = jax.random.split(k_act)
+            noise = ou_step(noise, k_ou, hp.ou_theta)
+        action = explore(mu, k_act, cfg.exploration, eps, noise_std, noise)
         warm = i * n < cfg.warmup_steps  # unbatched: iteration index only
         if cfg.warmup_steps > 0:
             rand = jax.random.uniform(jax.random.fold_in(k_act, 1), action.shape,
@@ -270,6 +290,9 @@ def make_train(config: TrainConfig, env) -> Trainer:
             env_state=env_state,
             ep_return=jnp.where(done, 0.0, ep_return),
             ep_steps=jnp.where(done, 0, ep_steps),
+            noise=noise if cfg.exploration != "ou" else jnp.where(
+                done[:, None], jax.random.normal(jax.random.fold_in(k_reset, 7), noise.shape),
+                noise),
             episodes=ts.episodes + jnp.sum(done).astype(jnp.int32),
             env_steps=ts.env_steps + n,
             key=key,
@@ -355,8 +378,11 @@ def run_table(settings: dict, grid_pts: list[dict]) -> list[dict]:
 
 def build_hparams(settings: dict, env, runs: list[dict]) -> HParams:
     """Batched HParams (leading axis = run) from the setting and each run's grid point."""
+    # runs written before the lr/noise schedules existed trained with constant ones
+    legacy = {"lr_final": 1.0, "noise_final": 1.0, "ou_theta": 0.15}
+
     def val(run, k):
-        return run.get(k, settings[k])
+        return run.get(k, settings[k] if k in settings else legacy[k])
 
     f32 = lambda k: jnp.asarray([val(r, k) for r in runs], jnp.float32)  # noqa: E731
     upd = UpdateHParams(**{k: f32(k) for k in _UPDATE_KEYS})
@@ -371,7 +397,8 @@ def build_hparams(settings: dict, env, runs: list[dict]) -> HParams:
             vals.reshape((B,) + (1,) * (old.ndim - 1)), old.shape)})
     return HParams(update=upd, eps_start=f32("eps_start"), eps_end=f32("eps_end"),
                    eps_decay_episodes=f32("eps_decay_episodes"), noise_std=f32("noise_std"),
-                   env=env_p)
+                   lr_final=f32("lr_final"), noise_final=f32("noise_final"),
+                   ou_theta=f32("ou_theta"), env=env_p)
 
 
 class Program(NamedTuple):

@@ -7,7 +7,7 @@ import shutil
 import pytest
 
 from lapjax import checkpoint, training
-from tiny_run import tiny_settings
+from tiny_run import TINY, tiny_settings
 
 
 def _settings(**kw):
@@ -98,3 +98,58 @@ def test_nonfinite_loss_names_step_and_seed(tmp_path):
     with pytest.raises(training.NonFiniteLoss, match=r"env step \d+.*seed 0"):
         training.run_training(s, {}, tmp_path / "nan", progress=False, plot=False)
     assert checkpoint.latest_step(tmp_path / "nan") is None  # nothing bad was saved
+
+
+def _cli_args(settings: dict, out, *extra) -> list[str]:
+    """argv of ``lapjax train`` in a fresh Python process giving ``settings``."""
+    import sys
+
+    sets = []
+    for k in sorted(set(TINY) | {"total_steps", "eval_every"}):
+        v = settings[k]
+        sets += ["--set", f"{k}={tuple(v) if isinstance(v, (list, tuple)) else v}"]
+    return [sys.executable, "-m", "lapjax.cli", "train", "--preset", "fast", *sets,
+            "--no-progress", "--out", str(out), *extra]
+
+
+def _finished_steps(out) -> list[int]:
+    """Checkpoint steps whose directory is final (orbax renames a temporary one)."""
+    d = out / "checkpoints"
+    return sorted(int(p.name) for p in d.iterdir() if p.name.isdigit()) if d.is_dir() else []
+
+
+def test_sigkilled_process_resumes_bitwise(tmp_path):
+    """The issue's check as a user meets it: ``lapjax train`` is SIGKILLed in its own
+    process after some chunk's checkpoint (possibly in the middle of writing the next
+    one), ``lapjax train --resume`` in a fresh process finishes it, and metrics.csv,
+    eval.csv and the summary equal an uninterrupted in-process run bitwise."""
+    import signal
+    import subprocess
+    import time
+
+    settings = _settings(total_steps=160 * 24, eval_every=160 * 8)
+    full = tmp_path / "full"
+    summary = training.run_training(settings, {}, full, progress=False, plot=False)
+
+    out = tmp_path / "killed"
+    proc = subprocess.Popen(_cli_args(settings, out), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        steps = _finished_steps(out)
+        if steps and steps[-1] >= 2:
+            proc.send_signal(signal.SIGKILL)
+            break
+        time.sleep(0.005)
+    proc.wait(timeout=60)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.read()[-2000:]
+    killed_at = checkpoint.latest_step(out)
+    assert killed_at is not None and killed_at < 23  # it really stopped part-way
+
+    resumed = subprocess.run(_cli_args(settings, out, "--resume"),
+                             capture_output=True, text=True, timeout=600)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert (out / "metrics.csv").read_text() == (full / "metrics.csv").read_text()
+    assert (out / "eval.csv").read_text() == (full / "eval.csv").read_text()
+    got = json.loads((out / "summary.json").read_text())
+    assert _strip(got) == _strip(summary)

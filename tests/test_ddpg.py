@@ -7,7 +7,8 @@ import optax
 import pytest
 
 from lapjax.agents.ddpg import (
-    DDPG, NetworkSpec, Transition, UpdateHParams, explore, linear_epsilon, soft_update)
+    DDPG, NetworkSpec, Transition, UpdateHParams, cosine_scale, explore, linear_epsilon,
+    linear_scale, ou_step, soft_update)
 from lapjax.agents.replay import RingBuffer, make_buffer
 
 
@@ -126,6 +127,67 @@ def test_epsilon_schedule():
     assert e(50) == pytest.approx(0.55)
     assert e(100) == pytest.approx(0.1)
     assert e(1000) == pytest.approx(0.1)
+
+
+def test_ou_noise_is_stationary_unit_variance_with_geometric_autocorrelation():
+    """AR(1) closed forms: var 1 from a stationary start, corr at lag k = (1 - theta)^k."""
+    theta = 0.15
+    n_chains, steps = 4000, 60
+    x0 = jax.random.normal(jax.random.PRNGKey(0), (n_chains, 3))
+
+    def body(x, k):
+        x = ou_step(x, k, jnp.float32(theta))
+        return x, x
+
+    _, xs = jax.lax.scan(body, x0, jax.random.split(jax.random.PRNGKey(1), steps))
+    xs = np.asarray(xs, np.float64)  # (steps, chains, 3)
+    assert abs(xs.var() - 1.0) < 0.03
+    for lag in (1, 5, 10):
+        c = np.mean(xs[:-lag] * xs[lag:])
+        assert c == pytest.approx((1 - theta) ** lag, abs=0.03), lag
+    white = np.asarray(ou_step(x0, jax.random.PRNGKey(2), jnp.float32(1.0)))
+    assert abs(np.mean(white * np.asarray(x0))) < 0.03  # theta = 1: no memory
+    mu = jnp.full((n_chains, 3), 0.9)
+    a = np.asarray(explore(mu, jax.random.PRNGKey(3), "ou", 0.0, jnp.float32(0.5), x0))
+    np.testing.assert_allclose(a, np.clip(0.9 + 0.5 * np.asarray(x0), -1, 1), rtol=1e-6)
+    with pytest.raises(ValueError, match="noise process"):
+        explore(mu, jax.random.PRNGKey(3), "ou", 0.0, jnp.float32(0.5))
+
+
+def test_lr_and_noise_schedules_against_optax():
+    """cosine_scale is optax's cosine decay (alpha = final) on a progress fraction."""
+    steps = 1000
+    for final in (1.0, 0.3, 0.05, 0.0):
+        ref = optax.cosine_decay_schedule(1.0, steps, alpha=final)
+        for t in (0, 1, 250, 500, 999, 1000, 1500):
+            got = float(cosine_scale(jnp.float32(t / steps), jnp.float32(final)))
+            assert got == pytest.approx(float(ref(t)), abs=1e-6), (final, t)
+        lin = optax.linear_schedule(1.0, final, steps)
+        for t in (0, 100, 500, 1000, 2000):
+            got = float(linear_scale(jnp.float32(t / steps), jnp.float32(final)))
+            assert got == pytest.approx(float(lin(t)), abs=1e-6), (final, t)
+
+
+def test_update_uses_the_hparams_learning_rate_not_the_stored_one():
+    """UpdateHParams is the source of truth for the lr (schedules scale it per update):
+    a state initialised with lr 1e-3 but updated with lr 0 keeps its parameters."""
+    spec = NetworkSpec(hidden=(8,), action_layer=0, batch_norm=False, init="lecun")
+    agent = DDPG(2, 1, spec)
+    state = agent.init(jax.random.PRNGKey(0), hp())
+    k = jax.random.split(jax.random.PRNGKey(1), 3)
+    batch = Transition(obs=jax.random.normal(k[0], (16, 2)),
+                       action=jax.random.uniform(k[1], (16, 1), minval=-1, maxval=1),
+                       reward=jax.random.normal(k[2], (16,)), next_obs=jnp.ones((16, 2)),
+                       discount_mask=jnp.ones((16,)))
+    frozen, _ = agent.update(state, batch, hp(actor_lr=0.0, critic_lr=0.0), k[0])
+    moved, _ = agent.update(state, batch, hp(), k[0])
+    for name in ("actor", "critic"):
+        old, new, new2 = (jax.tree.leaves(getattr(s, name)["params"])
+                          for s in (state, frozen, moved))
+        for a, b in zip(old, new):
+            np.testing.assert_array_equal(a, b)
+        assert any(not np.allclose(a, b) for a, b in zip(old, new2))
+    assert float(frozen.critic_opt.hyperparams["learning_rate"]) == 0.0
 
 
 def test_exploration_eps_and_gaussian():

@@ -22,7 +22,7 @@ def _hp(env, B, lrs=None, taus=None):
         gamma=f(0.95), critic_l1=f(0.0), critic_l2=f(0.0), actor_l2=f(0.0), target_noise=f(0.2),
         target_noise_clip=f(0.5))
     envp = jax.tree.map(lambda x: jnp.broadcast_to(x, (B,)), env.params)
-    return HParams(upd, f(1.0), f(0.1), f(10.0), f(0.2), envp)
+    return HParams(upd, f(1.0), f(0.1), f(10.0), f(0.2), f(1.0), f(1.0), f(0.15), envp)
 
 
 # One toy configuration for every toy test: one trace/compile of init, chunk and evaluate
@@ -79,6 +79,19 @@ def test_vmapped_batch_equals_separate_runs(toy):
     # warm-up: 512 env steps = 32 iterations without updates, then 2 per iteration
     warm_iters = CFG.warmup_steps // CFG.num_envs
     assert int(ts.updates[0]) == (CFG.chunk_iters - warm_iters + 1) * CFG.updates_per_iter
+
+
+def test_lr_schedule_reaches_its_final_fraction(toy):
+    """lr_final = 0.1: the last update of the run (iteration total_iters - 1) used
+    0.1 x the learning rate; with lr_final = 1 the rate stays constant."""
+    hp = _hp(toy.env, 2, lrs=[1e-3, 1e-3])
+    hp = hp.replace(lr_final=jnp.asarray([1.0, 0.1], jnp.float32))
+    ts, _ = toy.chunk(toy.init(_keys([0, 0]), hp), hp, jnp.int32(0))
+    assert CFG.total_iters == CFG.chunk_iters  # the chunk is the whole run
+    lr_c = np.asarray(ts.agent.critic_opt.hyperparams["learning_rate"])
+    lr_a = np.asarray(ts.agent.actor_opt.hyperparams["learning_rate"])
+    np.testing.assert_allclose(lr_c, [1e-3, 1e-4], rtol=1e-5)
+    np.testing.assert_allclose(lr_a, [1e-3, 1e-4], rtol=1e-5)
 
 
 def test_bootstrap_on_truncation_not_termination(toy):

@@ -222,6 +222,18 @@ def _adam(lr) -> optax.GradientTransformation:
     return optax.inject_hyperparams(optax.adam)(learning_rate=lr)
 
 
+def _with_lr(opt_state, lr: Array):
+    """The optimiser state with its injected learning rate set to ``lr``.
+
+    ``UpdateHParams`` is the source of truth for the learning rate at every update, so
+    a schedule (``lapjax.training`` scales ``actor_lr``/``critic_lr`` by the run's
+    progress) or a changed setting on resume takes effect without touching the state's
+    structure."""
+    hyper = dict(opt_state.hyperparams)
+    hyper["learning_rate"] = jnp.asarray(lr, hyper["learning_rate"].dtype)
+    return opt_state._replace(hyperparams=hyper)
+
+
 class DDPG:
     """Closure over the static spec: init, act, losses and one update step."""
 
@@ -316,7 +328,8 @@ class DDPG:
         grads, (bn_updates, td, q_mean) = jax.grad(self.critic_loss, has_aux=True)(
             params, rest, batch, y, hp
         )
-        updates, opt = _adam(hp.critic_lr).update(grads, state.critic_opt, params)
+        opt_state = _with_lr(state.critic_opt, hp.critic_lr)
+        updates, opt = _adam(hp.critic_lr).update(grads, opt_state, params)
         critic = {**state.critic, **bn_updates, "params": optax.apply_updates(params, updates)}
         return state.replace(critic=critic, critic_opt=opt), {"critic_loss": td, "q": q_mean}
 
@@ -326,7 +339,8 @@ class DDPG:
         (loss, bn_updates), grads = jax.value_and_grad(self.actor_loss, has_aux=True)(
             params, rest, state.critic, batch.obs, hp
         )
-        updates, opt = _adam(hp.actor_lr).update(grads, state.actor_opt, params)
+        opt_state = _with_lr(state.actor_opt, hp.actor_lr)
+        updates, opt = _adam(hp.actor_lr).update(grads, opt_state, params)
         actor = {**state.actor, **bn_updates, "params": optax.apply_updates(params, updates)}
         return state.replace(actor=actor, actor_opt=opt), loss
 
@@ -372,11 +386,28 @@ def linear_epsilon(episode: Array, eps_start: Array, eps_end: Array,
     return eps_start + frac * (eps_end - eps_start)
 
 
-def explore(action: Array, key: Array, kind: str, eps: Array, noise_std: Array) -> Array:
+def cosine_scale(progress: Array, final: Array) -> Array:
+    """Cosine annealing factor from 1 at ``progress = 0`` to ``final`` at 1 (then held);
+    the same curve as ``optax.cosine_decay_schedule(1, decay_steps, alpha=final)``, but
+    on a traced progress fraction so ``final`` can be a vmapped hyperparameter."""
+    p = jnp.clip(progress, 0.0, 1.0)
+    return final + (1.0 - final) * 0.5 * (1.0 + jnp.cos(jnp.pi * p))
+
+
+def linear_scale(progress: Array, final: Array) -> Array:
+    """Linear annealing factor from 1 at ``progress = 0`` to ``final`` at 1 (then held)."""
+    p = jnp.clip(progress, 0.0, 1.0)
+    return 1.0 + p * (final - 1.0)
+
+
+def explore(action: Array, key: Array, kind: str, eps: Array, noise_std: Array,
+            noise: Array | None = None) -> Array:
     """Behaviour action from the deterministic one.
 
     ``kind="eps"``: with probability eps a uniform action in [-1, 1]^n (paper's
     epsilon-greedy), else mu(s).  ``kind="gaussian"``: clip(mu(s) + noise_std * N(0, 1)).
+    ``kind="ou"``: clip(mu(s) + noise_std * noise) with ``noise`` the unit-variance
+    temporally correlated process of :func:`ou_step` (required for this kind).
     ``action`` has shape (batch, n).
     """
     if kind == "eps":
@@ -386,4 +417,21 @@ def explore(action: Array, key: Array, kind: str, eps: Array, noise_std: Array) 
         return jnp.where(take, rand, action)
     if kind == "gaussian":
         return jnp.clip(action + noise_std * jax.random.normal(key, action.shape), -1.0, 1.0)
-    raise ValueError(f"exploration: got {kind!r}, allowed 'eps' or 'gaussian'")
+    if kind == "ou":
+        if noise is None:
+            raise ValueError("exploration 'ou' needs the noise process state")
+        return jnp.clip(action + noise_std * noise, -1.0, 1.0)
+    raise ValueError(f"exploration: got {kind!r}, allowed 'eps', 'gaussian' or 'ou'")
+
+
+def ou_step(noise: Array, key: Array, theta: Array) -> Array:
+    """One step of unit-variance Ornstein-Uhlenbeck (AR(1)) exploration noise.
+
+    ``x' = (1 - theta) x + sqrt(1 - (1 - theta)^2) eps``, eps ~ N(0, 1): if x ~ N(0, 1)
+    then x' ~ N(0, 1) (stationary), and corr(x_t, x_{t+k}) = (1 - theta)^k, i.e. a
+    correlation time of about 1 / theta steps.  ``theta = 1`` is white Gaussian noise.
+    DDPG's original exploration (Lillicrap et al. 2016, theta = 0.15); the std is
+    ``noise_std`` in :func:`explore`, so it keeps its meaning across kinds.
+    """
+    a = 1.0 - theta
+    return a * noise + jnp.sqrt(jnp.maximum(1.0 - a * a, 0.0)) * jax.random.normal(key, noise.shape)
