@@ -37,6 +37,15 @@
   (same seed, 400k env steps): 24% evaluation success with ``paper20``, 78% with the
   first 16-d version of this descriptor, 91% with the 20-d one.
 
+* ``"margin"`` (24-d, lapjax's own): ``fine`` followed by, for ``d = |P_f P_i|`` then
+  ``|P_e P_l|``, 20-21 ``tanh((d − 5 mm) / 0.5 mm)`` and 22-23 ``tanh(log(d / 5 mm))``:
+  which side of the completion tolerance each distance is on, resolved to a fraction of
+  a millimetre. Learned ``fine`` policies were seen to stall with one distance just
+  over 5 mm; these inputs make that edge sharp for the critic. The tolerance in the
+  features is the DESIGN default (5 mm), not ``EnvParams.tol_*``. Measured (TD3
+  128x128 of the first ``fast`` preset, seed 0, 800k env steps): 93.2 % evaluation
+  success against 94.1 % with ``fine``, so the preset keeps ``fine``.
+
 Register more with :func:`register`; a descriptor is ``fn(mech, m) -> (dim,) array``
 and its static ``dim``.
 """
@@ -118,6 +127,20 @@ def fine(mech: MechState, m: Measurement) -> jax.Array:
     ]).astype(jnp.float32)
 
 
+_EDGE_SCALE = 0.0005  # m: margin features resolve 0.5 mm at the tolerance edge
+
+
+def margin(mech: MechState, m: Measurement) -> jax.Array:
+    """``fine`` plus four tolerance-margin features (24-d); see the module docstring."""
+    d = jnp.stack([m.d_fixed, m.d_tip])
+    return jnp.concatenate([
+        fine(mech, m),
+        jnp.tanh((d - _TOL_SCALE) / _EDGE_SCALE),
+        jnp.tanh(jnp.log(jnp.maximum(d, 1e-6) / _TOL_SCALE)),
+    ]).astype(jnp.float32)
+
+
 register("joints", joints, 3, "descriptor one: joint angles / pi")
 register("paper20", paper20, 20, "descriptor two: joints, distances, flag, positions, offsets")
 register("fine", fine, 20, "cos/sin joints, goal offsets at three scales, heading error")
+register("margin", margin, 24, "fine + each distance's margin to the 5 mm tolerance")

@@ -83,6 +83,7 @@ class EnvParams:
     on_target_bonus: jax.Array
     shaping_gamma: jax.Array
     step_cost: jax.Array
+    action_cost: jax.Array  # every step: - action_cost * mean(a^2), a the clipped action
 
     @classmethod
     def create(
@@ -102,6 +103,7 @@ class EnvParams:
         on_target_bonus=1.0,
         shaping_gamma=0.9,
         step_cost=0.0,
+        action_cost=0.0,
     ) -> "EnvParams":
         """DESIGN defaults (5 mm, 0.05 rad/step, joints in [-pi, pi]^3, paper patient)."""
         f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
@@ -113,6 +115,7 @@ class EnvParams:
             hold_steps=jnp.asarray(hold_steps, jnp.int32), success_bonus=f(success_bonus),
             distance_weight=f(distance_weight), on_target_bonus=f(on_target_bonus),
             shaping_gamma=f(shaping_gamma), step_cost=f(step_cost),
+            action_cost=f(action_cost),
         )
 
 
@@ -264,6 +267,8 @@ class LaparoscopeEnv(Env):
         nxt_mech = nxt_mech.replace(hold=hold)
         success = hold >= params.hold_steps
         reward = self._reward(params, prev, nxt, success, success).astype(jnp.float32)
+        # control effort, added to every reward (0 = the paper): discourages chattering
+        reward = reward - params.action_cost * jnp.mean(a * a)
         obs = self._descriptor.fn(nxt_mech, nxt)
         successf = success.astype(jnp.float32)
         info = {**state.info, "success": successf, "terminal_obs": obs}

@@ -95,6 +95,11 @@ def inverse(
     ``o3 = P_f - a4 u(heading)``; the first two links are a 2-R chain reaching
     ``o3`` from the base: ``cos q2 = (r^2 - a2^2 - a3^2) / (2 a2 a3)``,
     ``q1 = atan2(d) - atan2(a3 sin q2, a2 + a3 cos q2)``, ``q3 = heading - q1 - q2``.
+
+    ``reachable`` accepts ``|cos q2| <= 1 + atol + 4 eps M^2 / (2 a2 a3)`` (float32
+    ``eps``, ``M = |P_f| + |P_b| + a2 + a3 + a4``): the float32 rounding of ``r^2`` in
+    absolute coordinates, so a pose that FK produced with a fully stretched or folded
+    elbow stays reachable (``cos q2`` is then clipped; the pose error is micrometres).
     """
     links = jnp.asarray(links, jnp.float32)
     a2, a3, a4 = links[..., 0], links[..., 1], links[..., 2]
@@ -103,7 +108,10 @@ def inverse(
     d = wrist - base
     r2 = jnp.sum(d * d, axis=-1)
     cos_q2 = (r2 - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
-    reachable = jnp.abs(cos_q2) <= 1.0 + atol
+    mag = (jnp.linalg.norm(fixed_point, axis=-1) + jnp.linalg.norm(base, axis=-1)
+           + a2 + a3 + a4)
+    rounding = 4.0 * jnp.finfo(jnp.float32).eps * mag * mag / (2.0 * a2 * a3)
+    reachable = jnp.abs(cos_q2) <= 1.0 + atol + rounding
     cos_q2 = jnp.clip(cos_q2, -1.0, 1.0)
     q2_up = jnp.arccos(cos_q2)
     sols = []

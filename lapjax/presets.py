@@ -12,12 +12,13 @@ A *setting* is one flat ``dict`` of ``key -> value``.  Keys are of three kinds:
 
 ``paper`` is DESIGN.md section 7 verbatim (budget: 2000 episodes x 600 steps is taken
 as its upper bound, 1.2M env steps per seed, since episodes end early on success);
-``fast`` is lapjax's tuned setting (TD3, 128x128, 16 envs, the ``fine`` descriptor).
-Target: >= 95% evaluation success within 10 CPU minutes. Measured on a 2-core CPU
-(seed 0, 1000 unseen lesions): 90.7% at 400k env steps, 94.1% at 800k (the preset's
-budget, about 3.5 minutes alone on the machine, compile included), 88.1% at 1.2M and
-93.1% at 1.6M -- the target is not reached yet, and longer training does not help
-monotonically.
+``fast`` is lapjax's tuned setting (TD3, 256x256, 16 envs, Gaussian noise, the ``fine``
+descriptor, 800k env steps).  Target: >= 95% evaluation success within 10 CPU minutes.
+Measured on a 2-core CPU (1000 unseen lesions, lesion_seed 0), ``lapjax train --preset
+fast --set seed_offset=K``: seeds 0 / 1 / 2 reach 95.8 / 97.6 / 95.6 % at 800k env steps
+(91.7 / 93.4 / 91.4 % at 400k) in 8.0-8.3 minutes wall each, compile and both
+evaluations included.  The 128x128 network of the first version reached 94.1 % (seed 0)
+in 3.5 minutes; width, not more steps, was what helped (128x128 at 1.6M: 93.1 %).
 """
 
 from __future__ import annotations
@@ -57,9 +58,11 @@ PAPER: dict = {
     "total_steps": 2000 * 600,
     "chunk_steps": 12_000,
     "seeds": 10,
+    "seed_offset": 0,  # runs use seeds seed_offset .. seed_offset + seeds - 1
     "eval_n": 1000,
     "eval_every": 120_000,
     "lesion_seed": 0,
+    "eval_actor": "online",  # evaluate the online actor or its Polyak average ("target")
     # numeric (vmappable)
     "actor_lr": 1e-5,
     "critic_lr": 1e-5,
@@ -82,7 +85,7 @@ PAPER: dict = {
 FAST: dict = {
     **PAPER,
     "descriptor": "fine",
-    "hidden": (128, 128),
+    "hidden": (256, 256),
     "action_layer": 0,
     "batch_norm": False,
     "init": "lecun",
@@ -116,8 +119,8 @@ STATIC = {
     "descriptor", "reward", "episode_length", "hidden", "action_layer", "batch_norm",
     "init", "td3", "policy_delay", "exploration", "num_envs", "batch_size",
     "buffer_size", "replay", "updates_per_iter", "update_every", "warmup_steps",
-    "task_pool", "total_steps", "chunk_steps", "seeds", "eval_n", "eval_every",
-    "lesion_seed",
+    "task_pool", "total_steps", "chunk_steps", "seeds", "seed_offset", "eval_n", "eval_every",
+    "lesion_seed", "eval_actor",
 }
 NUMERIC = {
     "actor_lr", "critic_lr", "tau", "gamma", "critic_l1", "critic_l2", "actor_l2",
@@ -128,10 +131,10 @@ NUMERIC = {
 _INT_MIN1 = {"episode_length", "num_envs", "batch_size", "buffer_size", "updates_per_iter",
              "update_every", "total_steps", "chunk_steps", "seeds", "eval_n", "eval_every",
              "policy_delay"}
-_INT_MIN0 = {"action_layer", "warmup_steps", "task_pool", "lesion_seed"}
+_INT_MIN0 = {"action_layer", "warmup_steps", "task_pool", "lesion_seed", "seed_offset"}
 _BOOL = {"batch_norm", "td3"}
 _CHOICES = {"init": ("paper", "lecun"), "exploration": ("eps", "gaussian", "ou"),
-            "replay": ("brax", "ring")}
+            "replay": ("brax", "ring"), "eval_actor": ("online", "target")}
 _POSITIVE = {"actor_lr", "critic_lr", "tau", "target_noise_clip"}
 _NONNEG = {"critic_l1", "critic_l2", "actor_l2", "eps_decay_episodes", "noise_std",
            "target_noise"}

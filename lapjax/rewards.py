@@ -19,6 +19,10 @@ per-episode bound of :func:`lapjax.task.distance_bound`, so ``D`` is in ``[0, 1]
   with ``Phi(s') = 0`` on termination; with ``gamma = shaping_gamma`` equal to the
   agent's discount (paper 0.9) it leaves optimal policies unchanged.
 * ``"sparse"``: ``success_bonus`` on completion, ``-step_cost`` otherwise (default 0).
+
+Whatever the reward's name, the env subtracts a control-effort term
+``action_cost * mean(a^2)`` (``a`` the clipped action in ``[-1, 1]^3``) on every step;
+``action_cost = 0`` (default) is the paper.
 """
 
 from __future__ import annotations

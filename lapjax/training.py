@@ -368,10 +368,12 @@ _UPDATE_KEYS = ("actor_lr", "critic_lr", "tau", "gamma", "critic_l1", "critic_l2
 
 
 def run_table(settings: dict, grid_pts: list[dict]) -> list[dict]:
-    """One row per vmapped run: grid point values (innermost: seeds 0..S-1)."""
+    """One row per vmapped run: grid point values (innermost: seeds
+    ``seed_offset .. seed_offset + S - 1``)."""
     rows = []
+    first = settings.get("seed_offset", 0)
     for g, point in enumerate(grid_pts):
-        for seed in range(settings["seeds"]):
+        for seed in range(first, first + settings["seeds"]):
             rows.append({"run": len(rows), "grid": g, "seed": seed, **point})
     return rows
 
@@ -434,6 +436,14 @@ def program_for(settings: dict):
     env, prog = _cached_program(replace_config(cfg, n_chunks=1), settings["descriptor"],
                                 settings["reward"], int(settings["episode_length"]))
     return env, cfg, prog
+
+
+def policy_params(state: TrainState, settings: dict) -> PyTree:
+    """The actor variables that evaluation, ``lapjax evaluate`` and ``render`` use:
+    the online actor (``eval_actor = "online"``, default) or its Polyak-averaged
+    target copy (``"target"``, TD3's slowly moving average of the same weights)."""
+    agent = state.agent
+    return agent.target_actor if settings.get("eval_actor", "online") == "target" else agent.actor
 
 
 def _run_keys(runs: list[dict]) -> Array:
@@ -609,7 +619,7 @@ def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = F
         env_steps = (c + 1) * cfg.steps_per_chunk
         is_last = c == cfg.n_chunks - 1
         if is_last or (env_steps // eval_every) > ((env_steps - cfg.steps_per_chunk) // eval_every):
-            ev = jax.device_get(prog.evaluate(state.agent.actor, hp, ekeys, ep_len))
+            ev = jax.device_get(prog.evaluate(policy_params(state, settings), hp, ekeys, ep_len))
             erows, last_stats = _eval_rows(ev, runs, env_steps, is_last)
             with open(out / "eval.csv", "a", newline="") as fh:
                 csv.writer(fh).writerows([[_fmt(v) for v in row] for row in erows])
@@ -687,7 +697,7 @@ def load_run_policy(run_dir, run: int = 0):
     settings, runs, env, prog, hp, state = load_run(run_dir)
     if not 0 <= run < len(runs):
         raise InputError(f"run: got {run}, allowed 0..{len(runs) - 1}")
-    actor = jax.tree.map(lambda x: x[run], state.agent.actor)
+    actor = jax.tree.map(lambda x: x[run], policy_params(state, settings))
     agent = prog.trainer.agent
 
     def policy(obs):

@@ -90,6 +90,17 @@ def test_load_run_policy(uninterrupted):
     assert a.shape == (3,) and np.all(np.abs(np.asarray(a)) <= 1)
     # jit and eager may fuse differently: equal up to float32 rounding
     np.testing.assert_allclose(np.asarray(a), np.asarray(policy(obs)), rtol=0, atol=1e-6)
+    # eval_actor picks the online actor or its Polyak-averaged target copy
+    settings, _, _, prog, _, state = training.load_run(full)
+    agent = prog.trainer.agent
+    for which, tree in (("online", state.agent.actor), ("target", state.agent.target_actor)):
+        got = training.policy_params(state, {**settings, "eval_actor": which})
+        one = jax.tree.map(lambda x: x[0], got)
+        ref = agent.policy(jax.tree.map(lambda x: x[0], tree), obs[None])[0]
+        np.testing.assert_array_equal(agent.policy(one, obs[None])[0], ref)
+    on = agent.policy(jax.tree.map(lambda x: x[0], state.agent.actor), obs[None])
+    tg = agent.policy(jax.tree.map(lambda x: x[0], state.agent.target_actor), obs[None])
+    assert not np.allclose(on, tg)  # the two really differ after training
 
 
 def test_nonfinite_loss_names_step_and_seed(tmp_path):

@@ -75,6 +75,19 @@ def test_step_under_jit_vmap_equals_unbatched(env, batch):
                                - np.asarray(batch.pipeline_state.q, np.float64))))
     np.testing.assert_allclose(dq, np.clip(np.asarray(actions), -1, 1) * STEP, atol=1e-5)
 
+def test_action_cost_is_mean_square_of_the_clipped_action(env, batch):
+    """reward(action_cost = c) = reward(0) - c * mean(clip(a, -1, 1)^2), nothing else moves."""
+    actions = jax.random.uniform(jax.random.PRNGKey(5), (8, 3), minval=-1.5, maxval=1.5)
+    step = jax.jit(jax.vmap(env.step_fn, in_axes=(None, 0, 0)))
+    base = step(env.params, batch, actions)
+    costly = step(env.params.replace(action_cost=jnp.float32(0.3)), batch, actions)
+    a = np.clip(np.asarray(actions, np.float64), -1, 1)
+    np.testing.assert_allclose(np.asarray(costly.reward),
+                               np.asarray(base.reward) - 0.3 * np.mean(a * a, axis=1), atol=1e-6)
+    np.testing.assert_array_equal(costly.obs, base.obs)
+    np.testing.assert_array_equal(costly.done, base.done)
+
+
 def test_completion_on_constructed_trajectory():
     env = LaparoscopeEnv()
     s = _constructed(env, env.params)

@@ -3,7 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from lapjax import kinematics
@@ -46,6 +46,9 @@ def test_forward_matches_float64(q, base, links, L):
 
 @settings(max_examples=80, deadline=None)
 @given(st.tuples(angles, angles, angles), st.tuples(coords, coords), st.tuples(lengths, lengths, lengths))
+# found by hypothesis: a fully stretched elbow (q2 = 0) far from the origin, where float32
+# rounding of r^2 put cos q2 at 1 + 2e-6
+@example(q=(0.01, 0.0, 0.25), base=(0.5, 0.0), links=(0.26282632876872375, 0.12486903596263371, 0.25))
 def test_ik_of_fk_round_trip(q, base, links):
     """IK of an FK pose: both branches reproduce the pose (float64 FK), one is q itself."""
     ref, heading = _ref_fk(q, base, links, 0.0)

@@ -27,9 +27,19 @@ def test_overrides_and_validation():
                                 presets.parse_sets(["actor_lr=3e-4", "hidden=(64,64)", "td3=false"]))
     assert s["actor_lr"] == 3e-4 and s["hidden"] == (64, 64) and s["td3"] is False
     for bad in (["actor_lr=-1"], ["gamma=1.5"], ["nosuch=1"], ["num_envs=0"], ["hidden=abc"],
-                ["env.nosuch=1"], ["exploration=boltzmann"]):
+                ["env.nosuch=1"], ["exploration=boltzmann"], ["seed_offset=-1"], ["ou_theta=0"],
+                ["lr_final=1.5"]):
         with pytest.raises(InputError):
             presets.apply_overrides(presets.preset("fast"), presets.parse_sets(bad))
+
+
+def test_seed_offset_numbers_the_runs():
+    from lapjax.training import run_table
+
+    s = presets.apply_overrides(presets.preset("fast"), {"seeds": 2, "seed_offset": 5})
+    rows = run_table(s, [{"actor_lr": 1e-3}, {"actor_lr": 3e-4}])
+    assert [(r["run"], r["grid"], r["seed"]) for r in rows] == [(0, 0, 5), (1, 0, 6), (2, 1, 5),
+                                                                (3, 1, 6)]
 
 
 def test_sweep_files_parse(tmp_path):

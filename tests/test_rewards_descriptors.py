@@ -126,3 +126,23 @@ def test_fine_descriptor_layout_by_hand():
                           np.tanh(off_e / 0.02), [np.sin(c[2] - target), np.cos(c[2] - target)],
                           np.tanh(off_f / 0.005), np.tanh(off_e / 0.005)])
     np.testing.assert_allclose(obs, ref, atol=2e-6)
+
+    # "margin" = fine + the two distances' margins to the 5 mm tolerance
+    marg = np.asarray(descriptors.get("margin").fn(mech, m), np.float64)
+    assert marg.shape == (24,) and descriptors.get("margin").dim == 24
+    np.testing.assert_allclose(marg[:20], obs, atol=0)
+    d = np.array([np.linalg.norm(off_f), np.linalg.norm(off_e)])
+    np.testing.assert_allclose(marg[20:], np.concatenate(
+        [np.tanh((d - 0.005) / 0.0005), np.tanh(np.log(d / 0.005))]), atol=2e-6)
+
+
+def test_margin_features_change_sign_at_the_tolerance_edge():
+    """A pose 0.2 mm inside vs 0.2 mm outside 5 mm: the edge feature flips sign, O(1)."""
+    mech = _state(q=np.array([0.3, -0.5, 1.1]))
+    m = measure(mech, 0.005, 0.005)
+    fn = descriptors.get("margin").fn
+    inside = np.asarray(fn(mech, m.replace(d_fixed=jnp.float32(0.0048))))
+    outside = np.asarray(fn(mech, m.replace(d_fixed=jnp.float32(0.0052))))
+    assert inside[20] == pytest.approx(-np.tanh(0.4), abs=1e-5)
+    assert outside[20] == pytest.approx(np.tanh(0.4), abs=1e-5)
+    assert np.isfinite(np.asarray(fn(mech, m.replace(d_fixed=jnp.float32(0.0))))).all()

@@ -33,7 +33,7 @@ def evaluate_run(run_dir, lesion_seed: int | None = None, n: int | None = None) 
         raise InputError(f"--n: got {n}, allowed >= 1")
     if seed < 0:
         raise InputError(f"--lesion-seed: got {seed}, allowed >= 0")
-    ev = jax.device_get(prog.evaluate(state.agent.actor, hp, training.eval_keys(seed, n),
+    ev = jax.device_get(prog.evaluate(training.policy_params(state, settings), hp, training.eval_keys(seed, n),
                                       int(settings["episode_length"])))
     per = []
     for r, run in enumerate(runs):
