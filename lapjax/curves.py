@@ -91,6 +91,11 @@ def plot_run(run_dir, out: str | Path | None = None, window: int | None = None) 
                 title="steps to target (step limit when not reached)")
     axes[2].set(xlabel="env steps per seed", ylabel="success rate", ylim=(-0.02, 1.02),
                 title="evaluation success (deterministic policy)")
+    # env steps from 0, ticks as 400k / 1.2M (a lone evaluation point gave overlapping
+    # offset ticks)
+    axes[2].set_xlim(left=0, right=max([int(e["env_steps"]) for e in evals] or [1]) * 1.05)
+    axes[2].xaxis.set_major_formatter(
+        lambda v, _: f"{v / 1e6:g}M" if v >= 1e6 else f"{v / 1e3:g}k" if v else "0")
     for ax in axes:
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
