@@ -23,6 +23,13 @@ real ``lax.cond`` branches, not vmapped selects: skipped updates cost nothing.
 
 Episode counter for the epsilon schedule: episodes completed by all envs of a run.
 
+Schedules over the run: ``progress = i / (total_iters - 1)`` of the (unbatched) iteration
+index scales both learning rates by ``cosine_scale(progress, lr_final)`` and the Gaussian
+/ OU exploration std by ``linear_scale(progress, noise_final)``; both fractions are
+``HParams`` leaves (1 = constant, the paper), so they can be swept.  With
+``exploration = "ou"`` every env carries a unit-variance AR(1) noise state
+(``TrainState.noise``), redrawn from its stationary law when its episode ends.
+
 Resets and the lesion pool (``task_pool``): a reset of LaparoscopeEnv runs the planner
 (a few hundred azimuths plus redraws of infeasible lesions), ~40x the cost of a step,
 and under ``vmap`` every env would pay it on every step.  With ``task_pool = P > 0`` a
