@@ -15,9 +15,9 @@ as its upper bound, 1.2M env steps per seed, since episodes end early on success
 ``fast`` is lapjax's tuned setting (TD3, 256x256, 16 envs, Gaussian noise, the ``fine``
 descriptor, 800k env steps).  Target: >= 95% evaluation success within 10 CPU minutes.
 Measured on a 2-core CPU (1000 unseen lesions, lesion_seed 0), ``lapjax train --preset
-fast --set seed_offset=K``: seeds 0 / 1 / 2 reach 95.8 / 97.6 / 95.6 % at 800k env steps
-(91.7 / 93.4 / 91.4 % at 400k) in 8.0-8.3 minutes wall each, compile and both
-evaluations included.  The 128x128 network of the first version reached 94.1 % (seed 0)
+fast --set seed_offset=K``: seeds 0 / 1 / 2 / 3 reach 95.8 / 97.6 / 95.6 / 96.9 % at 800k
+env steps (91.7 / 93.4 / 91.4 / 90.6 % at 400k) in 8.0-8.3 minutes wall each, compile
+and both evaluations included.  The 128x128 network of the first version reached 94.1 % (seed 0)
 in 3.5 minutes; width, not more steps, was what helped (128x128 at 1.6M: 93.1 %).
 """
 
