@@ -23,8 +23,10 @@ real ``lax.cond`` branches, not vmapped selects: skipped updates cost nothing.
 
 Episode counter for the epsilon schedule: episodes completed by all envs of a run.
 
-Schedules over the run: ``progress = i / (total_iters - 1)`` of the (unbatched) iteration
-index scales both learning rates by ``cosine_scale(progress, lr_final)`` and the Gaussian
+Schedules over the run: ``progress = i / (horizon - 1)`` of the (unbatched) iteration
+index, ``horizon = HParams.horizon`` the run's whole budget in iterations (data, not part
+of the compiled program, so a program cached for one budget schedules another correctly),
+scales both learning rates by ``cosine_scale(progress, lr_final)`` and the Gaussian
 / OU exploration std by ``linear_scale(progress, noise_final)``; both fractions are
 ``HParams`` leaves (1 = constant, the paper), so they can be swept.  With
 ``exploration = "ou"`` every env carries a unit-variance AR(1) noise state
@@ -135,6 +137,7 @@ class HParams:
     lr_final: Array  # learning rates anneal (cosine) to this fraction at the last iteration
     noise_final: Array  # Gaussian exploration std anneals (linearly) to this fraction
     ou_theta: Array  # mean reversion of the "ou" exploration noise (1 = white)
+    horizon: Array  # iterations of the whole run (TrainConfig.total_iters): schedules' length
     env: PyTree  # the environment's EnvParams
 
 
@@ -211,11 +214,11 @@ def make_train(config: TrainConfig, env) -> Trainer:
             key=key,
         )
 
-    def _progress(i: Array) -> Array:
-        return i.astype(jnp.float32) / jnp.float32(max(cfg.total_iters - 1, 1))
+    def _progress(i: Array, hp: HParams) -> Array:
+        return i.astype(jnp.float32) / jnp.maximum(hp.horizon - 1.0, 1.0)
 
     def _update_phase(ts: TrainState, hp: HParams, i: Array, key: Array):
-        lr_scale = cosine_scale(_progress(i), hp.lr_final)
+        lr_scale = cosine_scale(_progress(i, hp), hp.lr_final)
         upd = hp.update.replace(actor_lr=hp.update.actor_lr * lr_scale,
                                 critic_lr=hp.update.critic_lr * lr_scale)
 
@@ -262,7 +265,7 @@ def make_train(config: TrainConfig, env) -> Trainer:
         mu = agent.policy(ts.agent.actor, obs)
         eps = linear_epsilon(ts.episodes.astype(jnp.float32), hp.eps_start, hp.eps_end,
                              hp.eps_decay_episodes)
-        noise_std = hp.noise_std * linear_scale(_progress(i), hp.noise_final)
+        noise_std = hp.noise_std * linear_scale(_progress(i, hp), hp.noise_final)
         noise = ts.noise
         if cfg.exploration == "ou":
             k_act, k_ou = jax.random.split(k_act)
@@ -387,11 +390,8 @@ def run_table(settings: dict, grid_pts: list[dict]) -> list[dict]:
 
 def build_hparams(settings: dict, env, runs: list[dict]) -> HParams:
     """Batched HParams (leading axis = run) from the setting and each run's grid point."""
-    # runs written before the lr/noise schedules existed trained with constant ones
-    legacy = {"lr_final": 1.0, "noise_final": 1.0, "ou_theta": 0.15}
-
     def val(run, k):
-        return run.get(k, settings[k] if k in settings else legacy[k])
+        return run.get(k, settings[k])
 
     f32 = lambda k: jnp.asarray([val(r, k) for r in runs], jnp.float32)  # noqa: E731
     upd = UpdateHParams(**{k: f32(k) for k in _UPDATE_KEYS})
@@ -407,7 +407,9 @@ def build_hparams(settings: dict, env, runs: list[dict]) -> HParams:
     return HParams(update=upd, eps_start=f32("eps_start"), eps_end=f32("eps_end"),
                    eps_decay_episodes=f32("eps_decay_episodes"), noise_std=f32("noise_std"),
                    lr_final=f32("lr_final"), noise_final=f32("noise_final"),
-                   ou_theta=f32("ou_theta"), env=env_p)
+                   ou_theta=f32("ou_theta"),
+                   horizon=jnp.full((B,), build_config(settings).total_iters, jnp.float32),
+                   env=env_p)
 
 
 class Program(NamedTuple):
@@ -451,6 +453,22 @@ def policy_params(state: TrainState, settings: dict) -> PyTree:
     target copy (``"target"``, TD3's slowly moving average of the same weights)."""
     agent = state.agent
     return agent.target_actor if settings.get("eval_actor", "online") == "target" else agent.actor
+
+
+# run.json "format": 2 added TrainState.noise and the schedule / OU hyperparameters
+RUN_FORMAT = 2
+
+
+def read_run_record(run_dir) -> dict:
+    """run.json of a run directory, refusing one whose checkpoints have another layout."""
+    from lapjax import checkpoint as ckpt
+
+    rec = ckpt.read_run_json(run_dir)
+    if rec.get("format") != RUN_FORMAT:
+        raise ckpt.CheckpointError(
+            f"{run_dir} was written by another lapjax version (run format {rec.get('format')}, "
+            f"this one reads {RUN_FORMAT}); train it again")
+    return rec
 
 
 def _run_keys(runs: list[dict]) -> Array:
@@ -557,9 +575,9 @@ def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = F
     grid = grid or {}
     runs = run_table(settings, grid_points(grid))
     record = {"settings": {k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()},
-              "grid": grid, "runs": runs, "format": 1}
+              "grid": grid, "runs": runs, "format": RUN_FORMAT}
     if resume:
-        saved = ckpt.read_run_json(out)
+        saved = read_run_record(out)
         if saved.get("settings") != json.loads(json.dumps(record["settings"])) or \
                 saved.get("grid") != json.loads(json.dumps(grid)):
             diff = sorted(k for k in set(saved.get("settings", {})) | set(record["settings"])
@@ -686,7 +704,7 @@ def load_run(run_dir, step: int | None = None):
     """(settings, runs, env, program, state) of a trained run directory."""
     from lapjax import checkpoint as ckpt
 
-    rec = ckpt.read_run_json(run_dir)
+    rec = read_run_record(run_dir)
     settings = dict(rec["settings"])
     settings["hidden"] = tuple(settings["hidden"])
     runs = rec["runs"]

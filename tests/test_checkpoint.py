@@ -164,3 +164,40 @@ def test_sigkilled_process_resumes_bitwise(tmp_path):
     assert (out / "eval.csv").read_text() == (full / "eval.csv").read_text()
     got = json.loads((out / "summary.json").read_text())
     assert _strip(got) == _strip(summary)
+
+
+def test_lr_schedule_spans_the_whole_budget_not_one_chunk(tmp_path):
+    """The compiled chunk is cached without the budget (program_for); the schedule's
+    horizon is data, so after chunk 1 of 3 the lr is part-way down the cosine, not final."""
+    import numpy as np
+
+    from lapjax.agents.ddpg import cosine_scale
+
+    settings = _settings(lr_final=0.1, critic_lr=1e-3)
+    out = tmp_path / "sched"
+    training.run_training(settings, {}, out, progress=False, max_chunks=1, plot=False)
+    cfg = training.build_config(settings)
+    assert cfg.n_chunks == 3
+    *_, state = training.load_run(out)
+    last_i = cfg.chunk_iters - 1  # the last iteration of chunk 1 updated the critic
+    want = 1e-3 * float(cosine_scale(last_i / (cfg.total_iters - 1), 0.1))
+    np.testing.assert_allclose(state.agent.critic_opt.hyperparams["learning_rate"], want,
+                               rtol=1e-5)
+    assert want > 5e-4  # far from the final 1e-4
+    training.run_training(settings, {}, out, resume=True, progress=False, plot=False)
+    *_, state = training.load_run(out)
+    np.testing.assert_allclose(state.agent.critic_opt.hyperparams["learning_rate"], 1e-4,
+                               rtol=1e-5)
+
+
+def test_run_of_another_format_is_refused(uninterrupted, tmp_path):
+    full, _ = uninterrupted
+    old = tmp_path / "old"
+    shutil.copytree(full, old)
+    rec = json.loads((old / "run.json").read_text())
+    rec["format"] = 1
+    (old / "run.json").write_text(json.dumps(rec))
+    with pytest.raises(checkpoint.CheckpointError, match="run format 1"):
+        training.load_run(old)
+    with pytest.raises(checkpoint.CheckpointError, match="run format 1"):
+        training.run_training(_settings(), {}, old, resume=True, progress=False, plot=False)

@@ -22,7 +22,8 @@ def _hp(env, B, lrs=None, taus=None):
         gamma=f(0.95), critic_l1=f(0.0), critic_l2=f(0.0), actor_l2=f(0.0), target_noise=f(0.2),
         target_noise_clip=f(0.5))
     envp = jax.tree.map(lambda x: jnp.broadcast_to(x, (B,)), env.params)
-    return HParams(upd, f(1.0), f(0.1), f(10.0), f(0.2), f(1.0), f(1.0), f(0.15), envp)
+    return HParams(upd, f(1.0), f(0.1), f(10.0), f(0.2), f(1.0), f(1.0), f(0.15),
+                   f(CFG.total_iters), envp)
 
 
 # One toy configuration for every toy test: one trace/compile of init, chunk and evaluate

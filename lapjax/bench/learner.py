@@ -29,9 +29,7 @@ def _case(name: str, settings: dict, seeds: int, iters: int) -> dict:
 
     s = presets.apply_overrides(settings, {"seeds": seeds, "warmup_steps": 0,
                                            "chunk_steps": iters * settings["num_envs"]})
-    env = training.build_env(s)
-    cfg = training.build_config(s)
-    prog = training.compile_program(cfg, env)
+    env, cfg, prog = training.program_for(s)
     runs = training.run_table(s, [{}])
     hp = training.build_hparams(s, env, runs)
     t0 = time.time()

@@ -59,12 +59,11 @@ def resolve(args) -> tuple[dict, dict]:
 
 def run(args) -> int:
     from lapjax import training
-    from lapjax.checkpoint import read_run_json
 
     explicit = any([args.preset, args.seeds, args.descriptor, args.reward, args.total_steps,
                     args.set, args.sweep])
     if args.resume and not explicit:
-        rec = read_run_json(args.out)
+        rec = training.read_run_record(args.out)
         settings, grid = dict(rec["settings"]), rec.get("grid", {})
         settings["hidden"] = tuple(settings["hidden"])
     else:
