@@ -189,9 +189,7 @@ class Plan:
 
 def _safe_norm(x, axis=-1):
     """Euclidean norm whose gradient stays finite at 0 (infeasible placeholders are 0)."""
-    sq = jnp.sum(x * x, axis=axis)
-    safe = jnp.where(sq > 1e-30, sq, 1.0)
-    return jnp.where(sq > 1e-30, jnp.sqrt(safe), 0.0)
+    return safe_sqrt(jnp.sum(x * x, axis=axis))
 
 
 def cone_slope(alpha):
