@@ -24,6 +24,7 @@ from typing import Callable
 
 import jax
 import jax.numpy as jnp
+import lapjax._brax  # noqa: F401  (first: brax import noise -> stderr)
 from brax.envs.base import State
 from flax import struct
 

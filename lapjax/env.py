@@ -51,6 +51,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import lapjax._brax  # noqa: F401  (first: brax import noise -> stderr)
 from brax import envs as brax_envs
 from brax.envs.base import Env, State
 from flax import struct

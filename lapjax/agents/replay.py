@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import lapjax._brax  # noqa: F401  (first: brax import noise -> stderr)
 from brax.training.replay_buffers import ReplayBufferState, UniformSamplingQueue
 from jax import flatten_util
 
