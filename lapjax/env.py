@@ -226,6 +226,56 @@ class LaparoscopeEnv(Env):
         init = (jnp.int32(0), rng, jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes))
         return jax.lax.while_loop(cond, body, init)[2]
 
+    def observe(self, params: EnvParams, mech: MechState) -> jax.Array:
+        """The descriptor's observation of a mechanism state."""
+        return self._descriptor.fn(mech, measure(mech, params.tol_fixed_point, params.tol_tip))
+
+    # ------------------------------------------------------------------ goals (HER)
+    # The goal of an episode is the projected pair (P_i, P_l): where the fixed point and
+    # the laparoscope tip must be.  Success and reward are functions of the achieved pair
+    # (P_f, P_e) against it, which is what hindsight relabeling (lapjax.agents.her) needs.
+    goal_size = 4
+
+    def achieved_goal(self, mech: MechState) -> jax.Array:
+        """``(P_f, P_e)`` (4,) of a mechanism state: the goal this pose achieves exactly."""
+        task = mech.task
+        pose = kinematics.forward(mech.q, task.base, task.links, task.scope_length)
+        return jnp.concatenate([pose.fixed_point, pose.tip])
+
+    def desired_goal(self, mech: MechState) -> jax.Array:
+        """``(P_i, P_l)`` (4,), the projected incision and lesion of the episode."""
+        return jnp.concatenate([mech.task.incision, mech.task.lesion])
+
+    def with_goal(self, task: Task, goal: jax.Array) -> Task:
+        """The task with its goal replaced by ``goal = (P_i', P_l')`` (projected points),
+        built by :func:`task_from_points` exactly as ``reset`` builds one from the
+        planner's points (same base, links; the heights of the original points are kept:
+        they do not enter the planar task).  For a goal achieved by the mechanism the
+        scope length ``|P_l' - P_i'|`` is the episode's own ``L``."""
+        incision3 = jnp.concatenate([goal[:2], task.incision3[2:]])
+        lesion3 = jnp.concatenate([goal[2:], task.lesion3[2:]])
+        return task_from_points(task.links, task.base, incision3, lesion3, task.feasible)
+
+    def goal_transition(self, params: EnvParams, mech: MechState, action: jax.Array,
+                        goal: jax.Array, relabeled: jax.Array):
+        """``(obs, next_obs, reward, terminal)`` of taking ``action`` in ``mech`` with the
+        episode's goal replaced by ``goal``: the observation and :meth:`step_fn`'s result
+        for the relabeled task.  A relabeled state starts its hold count at 0 (the count
+        under the new goal is not stored), so relabeling is exact for ``hold_steps = 1``
+        (the paper's reading; ``lapjax.presets`` refuses HER otherwise)."""
+        task = jax.tree.map(lambda a, b: jnp.where(relabeled, a, b),
+                            self.with_goal(mech.task, goal), mech.task)
+        mech = mech.replace(task=task, hold=jnp.where(relabeled, 0, mech.hold).astype(jnp.int32))
+        m = measure(mech, params.tol_fixed_point, params.tol_tip)
+        obs = self._descriptor.fn(mech, m)
+        zero = jnp.float32(0.0)
+        state = State(pipeline_state=mech, obs=obs, reward=zero, done=zero,
+                      metrics=self._metrics(m, zero),
+                      info={"t": mech.t.astype(jnp.float32), "truncation": zero,
+                            "success": zero, "terminal_obs": obs})
+        nxt = self.step_fn(params, state, action)
+        return obs, nxt.obs, nxt.reward, nxt.info["success"]
+
     def task_state(self, params: EnvParams, task: Task, q0: jax.Array) -> State:
         """The initial State for a given task and initial joints (used by reset and tests)."""
         mech = MechState(q=kinematics.wrap_angle(jnp.asarray(q0, jnp.float32)), t=jnp.int32(0),

@@ -80,6 +80,8 @@ PAPER: dict = {
     "ou_theta": 0.15,  # exploration "ou": mean reversion (correlation ~1/theta steps)
     "target_noise": 0.2,
     "target_noise_clip": 0.5,
+    "her_ratio": 0.0,  # replay "her": fraction of sampled transitions given a hindsight goal
+    "layer_norm": False,  # LayerNorm after every critic hidden layer
 }
 
 FAST: dict = {
@@ -117,7 +119,7 @@ PRESETS: dict[str, dict] = {"paper": PAPER, "fast": FAST}
 
 STATIC = {
     "descriptor", "reward", "episode_length", "hidden", "action_layer", "batch_norm",
-    "init", "td3", "policy_delay", "exploration", "num_envs", "batch_size",
+    "init", "td3", "policy_delay", "layer_norm", "exploration", "num_envs", "batch_size",
     "buffer_size", "replay", "updates_per_iter", "update_every", "warmup_steps",
     "task_pool", "total_steps", "chunk_steps", "seeds", "seed_offset", "eval_n", "eval_every",
     "lesion_seed", "eval_actor",
@@ -125,20 +127,20 @@ STATIC = {
 NUMERIC = {
     "actor_lr", "critic_lr", "tau", "gamma", "critic_l1", "critic_l2", "actor_l2",
     "eps_start", "eps_end", "eps_decay_episodes", "noise_std", "target_noise",
-    "target_noise_clip", "lr_final", "noise_final", "ou_theta",
+    "target_noise_clip", "lr_final", "noise_final", "ou_theta", "her_ratio",
 }
 
 _INT_MIN1 = {"episode_length", "num_envs", "batch_size", "buffer_size", "updates_per_iter",
              "update_every", "total_steps", "chunk_steps", "seeds", "eval_n", "eval_every",
              "policy_delay"}
 _INT_MIN0 = {"action_layer", "warmup_steps", "task_pool", "lesion_seed", "seed_offset"}
-_BOOL = {"batch_norm", "td3"}
+_BOOL = {"batch_norm", "td3", "layer_norm"}
 _CHOICES = {"init": ("paper", "lecun"), "exploration": ("eps", "gaussian", "ou"),
-            "replay": ("brax", "ring"), "eval_actor": ("online", "target")}
+            "replay": ("brax", "ring", "her"), "eval_actor": ("online", "target")}
 _POSITIVE = {"actor_lr", "critic_lr", "tau", "target_noise_clip"}
 _NONNEG = {"critic_l1", "critic_l2", "actor_l2", "eps_decay_episodes", "noise_std",
            "target_noise"}
-_UNIT = {"eps_start", "eps_end", "tau", "lr_final", "noise_final"}
+_UNIT = {"eps_start", "eps_end", "tau", "lr_final", "noise_final", "her_ratio"}
 _POSITIVE_UNIT = {"ou_theta"}
 
 
@@ -251,6 +253,15 @@ def validate(s: dict) -> dict:
     bad_env = [k for k in s if k.startswith("env.") and k[4:] not in env_fields()]
     if bad_env:
         raise InputError(f"{bad_env[0]}: unknown env field; allowed env.<{'|'.join(env_fields())}>")
+    if s.get("replay") == "her":
+        hold = s.get("env.hold_steps", 1)
+        if any(h != 1 for h in (hold if isinstance(hold, (list, tuple)) else [hold])):
+            raise InputError(f"env.hold_steps: got {hold}, replay 'her' relabels exactly only "
+                             "with hold_steps = 1")
+        need = (2 * s.get("episode_length", 600) + 1) * s.get("num_envs", 1)
+        if s.get("buffer_size", need) < need:
+            raise InputError(f"buffer_size: got {s['buffer_size']}, replay 'her' needs >= "
+                             f"(2 * episode_length + 1) * num_envs = {need}")
     if s.get("buffer_size", 1) < s.get("num_envs", 1):
         raise InputError(f"buffer_size: got {s['buffer_size']}, must be >= num_envs ({s['num_envs']})")
     return s

@@ -68,6 +68,7 @@ from lapjax.agents.ddpg import (
     explore,
     linear_epsilon,
 )
+from lapjax.agents import her
 from lapjax.agents.replay import make_buffer
 from lapjax.errors import InputError
 from lapjax.evaluation import (
@@ -92,7 +93,7 @@ class TrainConfig:
     num_envs: int = 1
     batch_size: int = 16
     buffer_size: int = 60_000
-    replay: str = "brax"  # "brax" | "ring"
+    replay: str = "brax"  # "brax" | "ring" | "her" (hindsight relabeling, lapjax.agents.her)
     updates_per_iter: int = 1
     update_every: int = 1
     warmup_steps: int = 16
@@ -111,6 +112,8 @@ class TrainConfig:
             raise ValueError(
                 f"buffer_size: got {self.buffer_size}, must be >= num_envs ({self.num_envs})"
             )
+        if self.replay not in ("brax", "ring", "her"):
+            raise ValueError(f"replay: got {self.replay!r}, allowed 'brax', 'ring' or 'her'")
         if self.exploration not in ("eps", "gaussian", "ou"):
             raise ValueError(
                 f"exploration: got {self.exploration!r}, allowed 'eps', 'gaussian' or 'ou'"
@@ -139,6 +142,7 @@ class HParams:
     ou_theta: Array  # mean reversion of the "ou" exploration noise (1 = white)
     horizon: Array  # iterations of the whole run (TrainConfig.total_iters): schedules' length
     env: PyTree  # the environment's EnvParams
+    her_ratio: Array  # replay "her": probability that a sampled transition is relabeled
 
 
 @struct.dataclass
@@ -194,7 +198,16 @@ def make_train(config: TrainConfig, env) -> Trainer:
         next_obs=jnp.zeros((env.observation_size,), jnp.float32),
         discount_mask=jnp.zeros((), jnp.float32),
     )
-    buffer = make_buffer(cfg.replay, cfg.buffer_size, dummy, cfg.batch_size)
+    use_her = cfg.replay == "her"
+    if use_her:
+        if not all(hasattr(env, a) for a in ("goal_transition", "achieved_goal", "goal_size")):
+            raise ValueError("replay 'her' needs an env with goal_transition / achieved_goal")
+        if not getattr(env, "episode_length", None):
+            raise ValueError("replay 'her' needs an env that keeps its own episode_length")
+        buffer = her.HERReplay(cfg.buffer_size, n, her.dummy_row(env, env.params),
+                               env.goal_size, cfg.batch_size, env.episode_length)
+    else:
+        buffer = make_buffer(cfg.replay, cfg.buffer_size, dummy, cfg.batch_size)
     v_reset = jax.vmap(env.reset_fn, in_axes=(None, 0))
     v_step = jax.vmap(env.step_fn, in_axes=(None, 0, 0))
     get_min_steps = min_steps_fn(env)
@@ -224,7 +237,11 @@ def make_train(config: TrainConfig, env) -> Trainer:
 
         def one(carry, j):
             agent_state, buf = carry
-            buf, batch = buffer.sample_internal(buf)
+            if use_her:
+                buf, sample = buffer.sample(buf, hp.her_ratio)
+                batch = her.transitions(env, hp.env, sample)
+            else:
+                buf, batch = buffer.sample_internal(buf)
             phase = i // cfg.update_every
             do_actor = ((phase * cfg.updates_per_iter + j) % cfg.network.policy_delay) == 0
             if cfg.network.policy_delay == 1:
@@ -288,7 +305,12 @@ def make_train(config: TrainConfig, env) -> Trainer:
             next_obs=nxt.obs,
             discount_mask=1.0 - terminal.astype(jnp.float32),
         )
-        buf = buffer.insert_internal(ts.buffer, transition)
+        if use_her:
+            rows = her.HERRow(mech=ts.env_state.pipeline_state, action=action)
+            achieved = jax.vmap(env.achieved_goal)(nxt.pipeline_state)
+            buf = buffer.insert(ts.buffer, rows, achieved, nxt.done)
+        else:
+            buf = buffer.insert_internal(ts.buffer, transition)
 
         ep_return = ts.ep_return + nxt.reward
         ep_steps = ts.ep_steps + 1
@@ -363,7 +385,8 @@ def build_config(settings: dict) -> TrainConfig:
     n_chunks = max(1, math.ceil(settings["total_steps"] / (chunk_iters * n)))
     spec = NetworkSpec(hidden=tuple(settings["hidden"]), action_layer=settings["action_layer"],
                        batch_norm=settings["batch_norm"], init=settings["init"],
-                       td3=settings["td3"], policy_delay=settings["policy_delay"])
+                       td3=settings["td3"], policy_delay=settings["policy_delay"],
+                       layer_norm=settings.get("layer_norm", False))
     return TrainConfig(
         network=spec, exploration=settings["exploration"], num_envs=n,
         batch_size=settings["batch_size"], buffer_size=settings["buffer_size"],
@@ -409,7 +432,7 @@ def build_hparams(settings: dict, env, runs: list[dict]) -> HParams:
                    lr_final=f32("lr_final"), noise_final=f32("noise_final"),
                    ou_theta=f32("ou_theta"),
                    horizon=jnp.full((B,), build_config(settings).total_iters, jnp.float32),
-                   env=env_p)
+                   env=env_p, her_ratio=f32("her_ratio"))
 
 
 class Program(NamedTuple):
@@ -456,7 +479,8 @@ def policy_params(state: TrainState, settings: dict) -> PyTree:
 
 
 # run.json "format": 2 added TrainState.noise and the schedule / OU hyperparameters
-RUN_FORMAT = 2
+# 3 added the her_ratio hyperparameter and the layer_norm / replay "her" settings
+RUN_FORMAT = 3
 
 
 def read_run_record(run_dir) -> dict:

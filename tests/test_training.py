@@ -23,7 +23,7 @@ def _hp(env, B, lrs=None, taus=None):
         target_noise_clip=f(0.5))
     envp = jax.tree.map(lambda x: jnp.broadcast_to(x, (B,)), env.params)
     return HParams(upd, f(1.0), f(0.1), f(10.0), f(0.2), f(1.0), f(1.0), f(0.15),
-                   f(CFG.total_iters), envp)
+                   f(CFG.total_iters), envp, f(0.0))
 
 
 # One toy configuration for every toy test: one trace/compile of init, chunk and evaluate

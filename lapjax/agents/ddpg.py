@@ -27,6 +27,10 @@ Network options follow the paper (DESIGN.md section 7):
   use running averages (eval mode).  Target networks carry their own running averages,
   soft-updated with tau like the weights.
 
+``layer_norm`` (not the paper's): LayerNorm after every critic hidden layer, before its
+ReLU (Ba et al. 2016; a standard stabiliser of critics trained at a high update-to-data
+ratio, e.g. Ball et al. 2023, "RLPD").
+
 Weight decay on Q (paper: L1 0.1, L2 1e-3) is added to the critic loss as
 ``l1 * sum|W| + l2 * sum W^2`` over the critic kernels (Keras' ``l1_l2`` kernel
 regulariser convention, biases and BN parameters excluded).
@@ -65,6 +69,7 @@ class NetworkSpec:
     td3: bool = False
     policy_delay: int = 1  # TD3: actor/target update every `policy_delay` critic updates
     bn_momentum: float = 0.99
+    layer_norm: bool = False  # LayerNorm after every critic hidden layer (before ReLU)
 
     def __post_init__(self):
         if self.init not in ("paper", "lecun"):
@@ -152,6 +157,8 @@ class Critic(nn.Module):
             x = _Dense(h, self.spec.init)(x)
             if self.spec.batch_norm and i < self.spec.action_layer:
                 x = bn()(x)
+            if self.spec.layer_norm:
+                x = nn.LayerNorm()(x)
             x = nn.relu(x)
         if self.spec.action_layer == len(self.spec.hidden):
             x = jnp.concatenate([x, action], axis=-1)

@@ -1,0 +1,143 @@
+"""Hindsight experience replay, "future" strategy (Andrychowicz et al. 2017), jitted.
+
+The positioning task is goal-conditioned: the goal is the projected pair (incision P_i,
+lesion P_l), and success and reward are functions of where the fixed point and the tip
+*are* (P_f, P_e) against it.  A transition that missed its goal is therefore also a
+correct transition for a goal the mechanism did reach later in the same episode.  With
+probability ``her_ratio`` a sampled transition gets such a goal, and its observation,
+reward and termination are *recomputed by the env* for it
+(``env.goal_transition``: the descriptor and ``env.step_fn`` on the stored mechanism state
+with the task's goal replaced), so no reward formula is written twice.
+
+Storage (why not the generic ring buffer): "future" needs each transition's episode,
+in time order.  All ``num_envs`` envs of a run step together, so the buffer is time-major,
+``(capacity // num_envs, num_envs, row)``; one iteration writes one slot of every env.
+Every slot carries its env's episode id (a per-env counter advanced on ``done``), so the
+rest of a transition's episode is the run of following slots with the same id (at most
+``window`` = the episode length of them).  The buffer keeps at least ``2 * window + 1``
+slots per env, so wrapping around the ring can never alias an older slot with the same
+id.  A stored row is the pre-step mechanism state (joints, step counter, hold count and
+the episode's task), the behaviour action, and the achieved goal after the step; no
+observation is stored, both the original and the relabeled one are recomputed.
+
+Sampling (all inside jit, uniform with replacement like :class:`~lapjax.agents.replay.RingBuffer`):
+a filled slot and an env uniformly; ``c`` = how many later slots of the same episode are
+stored; the new goal is the achieved goal of the transition itself or of one of those
+``c`` later ones, uniformly (Andrychowicz et al.'s ``t' ~ U{t, ..., T}``, restricted to
+what is stored: an episode still running relabels with what it reached so far).
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+from jax import flatten_util
+
+from lapjax.agents.ddpg import Transition
+
+Array = jax.Array
+PyTree = Any
+
+
+class HERRow(NamedTuple):
+    """One stored step: the pre-step mechanism state, the action, the achieved goal."""
+
+    mech: PyTree
+    action: Array
+
+
+@struct.dataclass
+class HERState:
+    data: Array  # (slots, num_envs, D) float32, flattened HERRow
+    achieved: Array  # (slots, num_envs, goal_size) achieved goal after the step
+    ep_id: Array  # (slots, num_envs) int32 episode id; -1 = never written
+    ep_count: Array  # (num_envs,) int32 current episode id of each env
+    pos: Array  # () int32 next slot to write
+    filled: Array  # () int32 number of written slots (<= slots)
+    key: Array
+
+
+class HERSample(NamedTuple):
+    rows: HERRow  # (batch, ...)
+    goal: Array  # (batch, goal_size) the chosen future achieved goal
+    relabeled: Array  # (batch,) bool
+    slot: Array  # (batch,) sampled slot (for tests)
+    env: Array  # (batch,) sampled env
+    goal_slot: Array  # (batch,) slot whose achieved goal was taken
+
+
+class HERReplay:
+    """Time-major replay with in-jit "future" goal relabeling; see the module docstring."""
+
+    def __init__(self, max_replay_size: int, num_envs: int, dummy_row: HERRow,
+                 goal_size: int, batch_size: int, window: int):
+        self.slots = max_replay_size // num_envs
+        if self.slots < 2 * window + 1:
+            raise ValueError(
+                f"buffer_size: got {max_replay_size}, replay 'her' needs at least "
+                f"(2 * episode_length + 1) * num_envs = {(2 * window + 1) * num_envs}")
+        flat, self._unflatten = flatten_util.ravel_pytree(dummy_row)
+        self.row_size = flat.shape[0]
+        self.num_envs, self.goal_size = num_envs, goal_size
+        self.batch_size, self.window = batch_size, window
+
+    def init(self, key: Array) -> HERState:
+        s, n = self.slots, self.num_envs
+        return HERState(
+            data=jnp.zeros((s, n, self.row_size), jnp.float32),
+            achieved=jnp.zeros((s, n, self.goal_size), jnp.float32),
+            ep_id=jnp.full((s, n), -1, jnp.int32),
+            ep_count=jnp.zeros((n,), jnp.int32),
+            pos=jnp.zeros((), jnp.int32), filled=jnp.zeros((), jnp.int32), key=key)
+
+    def insert(self, state: HERState, rows: HERRow, achieved: Array, done: Array) -> HERState:
+        """Write one step of every env (leading axis num_envs); ``done`` ends episodes."""
+        flat = jax.vmap(lambda r: flatten_util.ravel_pytree(r)[0])(rows)
+        p = state.pos
+        return state.replace(
+            data=state.data.at[p].set(flat.astype(jnp.float32)),
+            achieved=state.achieved.at[p].set(achieved.astype(jnp.float32)),
+            ep_id=state.ep_id.at[p].set(state.ep_count),
+            ep_count=state.ep_count + (done > 0.5).astype(jnp.int32),
+            pos=(p + 1) % self.slots,
+            filled=jnp.minimum(state.filled + 1, self.slots))
+
+    def sample(self, state: HERState, her_ratio: Array) -> tuple[HERState, HERSample]:
+        key, k_slot, k_env, k_off, k_rel = jax.random.split(state.key, 5)
+        b = self.batch_size
+        slot = jax.random.randint(k_slot, (b,), 0, jnp.maximum(state.filled, 1))
+        env = jax.random.randint(k_env, (b,), 0, self.num_envs)
+        own = state.ep_id[slot, env]
+        ahead = (slot[:, None] + jnp.arange(1, self.window + 1)[None]) % self.slots
+        later = jnp.sum(state.ep_id[ahead, env[:, None]] == own[:, None], axis=1)
+        off = jnp.floor(jax.random.uniform(k_off, (b,)) * (later + 1)).astype(jnp.int32)
+        goal_slot = (slot + jnp.minimum(off, later)) % self.slots
+        rows = jax.vmap(self._unflatten)(state.data[slot, env])
+        sample = HERSample(rows=rows, goal=state.achieved[goal_slot, env],
+                           relabeled=jax.random.uniform(k_rel, (b,)) < her_ratio,
+                           slot=slot, env=env, goal_slot=goal_slot)
+        return state.replace(key=key), sample
+
+    def size(self, state: HERState) -> Array:
+        return state.filled * self.num_envs
+
+
+def dummy_row(env, params) -> HERRow:
+    """A zero HERRow of the env's shapes (no reset is run)."""
+    shapes = jax.eval_shape(env.reset_fn, params, jax.random.PRNGKey(0)).pipeline_state
+    mech = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+    return HERRow(mech=mech, action=jnp.zeros((env.action_size,), jnp.float32))
+
+
+def transitions(env, params, sample: HERSample) -> Transition:
+    """The learner's batch: every sampled row's transition recomputed by the env, for
+    the relabeled goal where ``sample.relabeled`` and for the episode's own goal
+    elsewhere (``discount_mask`` = 0 on completion, as in the training loop)."""
+    obs, next_obs, reward, success = jax.vmap(
+        env.goal_transition, in_axes=(None, 0, 0, 0, 0))(
+        params, sample.rows.mech, sample.rows.action, sample.goal, sample.relabeled)
+    return Transition(obs=obs, action=sample.rows.action, reward=reward.astype(jnp.float32),
+                      next_obs=next_obs, discount_mask=1.0 - success.astype(jnp.float32))
