@@ -115,7 +115,21 @@ FAST: dict = {
     "noise_std": 0.2,
 }
 
-PRESETS: dict[str, dict] = {"paper": PAPER, "fast": FAST}
+EFFICIENT: dict = {
+    **FAST,
+    "replay": "her",
+    "her_ratio": 0.8,
+    "layer_norm": True,
+    "eval_actor": "target",
+    "updates_per_iter": 8,  # 16 envs: update-to-data ratio 1/2
+    "warmup_steps": 2_000,
+    "buffer_size": 100_000,
+    "total_steps": 100_000,
+    "chunk_steps": 10_000,
+    "eval_every": 10_000,
+}
+
+PRESETS: dict[str, dict] = {"paper": PAPER, "fast": FAST, "efficient": EFFICIENT}
 
 STATIC = {
     "descriptor", "reward", "episode_length", "hidden", "action_layer", "batch_norm",
@@ -184,6 +198,9 @@ def apply_overrides(settings: dict, overrides: dict, flag: str = "--set") -> dic
         if k not in STATIC and k not in NUMERIC and not k.startswith("env."):
             raise InputError(f"{flag}: unknown key {k!r}; allowed {', '.join(sorted(STATIC | NUMERIC))}"
                              " or env.<EnvParams field>")
+        if (k in NUMERIC or k.startswith("env.")) and isinstance(v, (list, tuple)):
+            raise InputError(f"{k}: got {v!r}, allowed one number ({flag}); a list of values "
+                             "is a sweep: put it in a --sweep file's [grid]")
         s[k] = v
     return validate(s)
 
@@ -264,7 +281,105 @@ def validate(s: dict) -> dict:
                              f"(2 * episode_length + 1) * num_envs = {need}")
     if s.get("buffer_size", 1) < s.get("num_envs", 1):
         raise InputError(f"buffer_size: got {s['buffer_size']}, must be >= num_envs ({s['num_envs']})")
+    _check_ranges(s)
     return s
+
+
+# ------------------------------------------------------------------- ranges (docs/INPUTS.md)
+INT_MAX = 2**31 - 1  # env steps, iterations and counters are int32 inside the program
+SEED_MAX = 2**32 - 1  # PRNGKey seeds are uint32
+MAX_TOTAL_STEPS = 2_000_000_000  # int32 env-step counters, with room for the last vector step
+_ENV_POSITIVE = {"tol_fixed_point": 1.0, "tol_tip": 1.0, "max_step": math.pi}  # key: max
+_ENV_NONNEG = {"step_cost", "action_cost"}
+
+
+def _each(v) -> list:
+    """The values a key takes: one, or every value of a sweep grid list."""
+    return list(v) if isinstance(v, (list, tuple)) else [v]
+
+
+def _env_default(field: str):
+    import inspect
+
+    from lapjax.env import EnvParams
+
+    return inspect.signature(EnvParams.create).parameters[field].default
+
+
+def _check_ranges(s: dict) -> None:
+    """Upper bounds and cross-field rules of a setting (``validate`` did types and lower
+    bounds); a key holding a list is a sweep grid axis, and every value is checked."""
+    for k in sorted((_INT_MIN1 | _INT_MIN0) & set(s)):
+        hi = {"seed_offset": SEED_MAX, "lesion_seed": SEED_MAX,
+              "total_steps": MAX_TOTAL_STEPS}.get(k, INT_MAX)
+        if s[k] > hi:
+            raise InputError(f"{k}: got {s[k]}, allowed <= {hi}")
+    if "seed_offset" in s and s["seed_offset"] + s.get("seeds", 1) - 1 > SEED_MAX:
+        raise InputError(
+            f"seed_offset: got {s['seed_offset']}, allowed 0..{SEED_MAX - s.get('seeds', 1) + 1} "
+            f"with seeds = {s.get('seeds', 1)} (seeds seed_offset .. seed_offset + seeds - 1 "
+            f"must fit uint32, <= {SEED_MAX})")
+    if s.get("batch_size", 0) > s.get("buffer_size", INT_MAX):
+        raise InputError(f"batch_size: got {s['batch_size']}, allowed <= buffer_size "
+                         f"({s['buffer_size']})")
+    # ---- env.<field>: one number each (a vector field gets it in every component)
+    for x in _each(s.get("env.hold_steps", 1)):
+        ep = s.get("episode_length", INT_MAX)
+        if x != int(x) or not 1 <= x <= ep:
+            raise InputError(f"env.hold_steps: got {x:g}, allowed an integer 1..episode_length "
+                             f"({ep})")
+    for f, hi in _ENV_POSITIVE.items():
+        for x in _each(s.get("env." + f, _env_default(f))):
+            if not 0 < x <= hi:
+                raise InputError(f"env.{f}: got {x:g}, allowed 0 < {f} <= {hi:g}")
+    for f in _ENV_NONNEG:
+        for x in _each(s.get("env." + f, 0.0)):
+            if x < 0:
+                raise InputError(f"env.{f}: got {x:g}, allowed >= 0")
+    for x in _each(s.get("env.shaping_gamma", 0.0)):
+        if not 0 <= x <= 1:
+            raise InputError(f"env.shaping_gamma: got {x:g}, allowed 0..1")
+    for f in ("init_low", "init_high"):
+        for x in _each(s.get("env." + f, 0.0)):
+            if not -math.pi <= x <= math.pi:
+                raise InputError(f"env.{f}: got {x:g}, allowed -pi..pi (rad)")
+    for lo in _each(s.get("env.init_low", _env_default("init_low"))):
+        for hi in _each(s.get("env.init_high", _env_default("init_high"))):
+            if not lo < hi:
+                raise InputError(f"env.init_low: got {lo:g}, allowed < env.init_high ({hi:g})")
+    _check_lesion_box(s)
+
+
+def _check_lesion_box(s: dict) -> None:
+    """The lesion box ``[env.lesion_low, env.lesion_high]`` (a number sets all three
+    components) must be non-empty, at z >= 0, and inside the env patient's abdomen
+    (every corner strictly inside the ellipsoid of :meth:`PlannerParams.paper`)."""
+    if "env.lesion_low" not in s and "env.lesion_high" not in s:
+        return
+    from lapjax.abdomen import solve_c_p
+    from lapjax.planner import PlannerParams
+
+    p = PlannerParams.paper()
+    a, b, h, v = (float(getattr(p, k)) for k in ("a_p", "b_p", "h", "gas_volume"))
+    c = float(solve_c_p(a, b, h, v))
+    vec = lambda x: (float(x),) * 3 if not isinstance(x, tuple) else tuple(map(float, x))  # noqa: E731
+    for lo_v in _each(s.get("env.lesion_low", _env_default("lesion_low"))):
+        for hi_v in _each(s.get("env.lesion_high", _env_default("lesion_high"))):
+            lo, hi = vec(lo_v), vec(hi_v)
+            name = "env.lesion_low" if "env.lesion_low" in s else "env.lesion_high"
+            shown = f"{name}: got {lo_v if name.endswith('low') else hi_v:g}"
+            if not all(l_ < u for l_, u in zip(lo, hi)):
+                raise InputError(f"{shown}, allowed lesion_low < lesion_high in x, y and z "
+                                 f"(box {lo} .. {hi} m is empty)")
+            if lo[2] < 0:
+                raise InputError(f"{shown}, allowed a box at z >= 0 (the lesion lies under the "
+                                 f"abdominal wall; box {lo} .. {hi} m)")
+            far = max((x / a) ** 2 + (y / b) ** 2 + (z / c) ** 2
+                      for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2]))
+            if far >= 1.0:
+                raise InputError(
+                    f"{shown}, allowed a box inside the abdomen (x²/{a:g}² + y²/{b:g}² + "
+                    f"z²/{c:.4f}² < 1 at every corner; box {lo} .. {hi} m)")
 
 
 def load_sweep(path: str | Path) -> tuple[str | None, dict, dict[str, list]]:

@@ -1,4 +1,4 @@
-"""``lapjax bench planner|env|learner``: dispatch to :mod:`lapjax.bench` modules."""
+"""``lapjax bench planner|env|learner|sample-efficiency``: dispatch to :mod:`lapjax.bench` modules."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ _BENCHES = {
     "planner": "jitted vmapped planner vs float64 NumPy/SciPy reference",
     "env": "env steps/s: jitted vmapped env vs NumPy vectorised vs per-env loop",
     "learner": "DDPG env steps/s and updates/s for 1, 8, 32 vmapped seeds",
+    "sample-efficiency": "env steps and updates each method needs to reach 90 / 95 % success",
 }
 
 
@@ -16,9 +17,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="bench", required=True, parser_class=type(p))
     for name, help_ in _BENCHES.items():
         try:
-            mod = importlib.import_module(f"lapjax.bench.{name}")
+            mod = importlib.import_module(f"lapjax.bench.{name.replace('-', '_')}")
         except ModuleNotFoundError as e:
-            if e.name != f"lapjax.bench.{name}":
+            if e.name != f"lapjax.bench.{name.replace('-', '_')}":
                 raise
             continue
         bp = sub.add_parser(name, help=help_, description=help_)

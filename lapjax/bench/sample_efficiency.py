@@ -1,0 +1,497 @@
+"""``lapjax bench sample-efficiency``: env steps (and updates) each method needs to learn.
+
+Every method trains ``--seeds`` seeds on ``LaparoscopeEnv`` with the default task
+(5 mm / 0.05 rad per step / 600 steps, random lesions, initial joints uniform in
+[-pi, pi]^3) and is scored by the same function on the same lesions: the deterministic
+policy on the fixed evaluation set ``eval_keys(--lesion-seed, --eval-n)``
+(:func:`lapjax.evaluation.evaluate_policy`), every ``--eval-every`` env steps.
+
+How it counts (what a paper needs):
+
+* env steps are summed over a run's parallel envs and include the warm-up;
+  gradient updates are counted too (critic updates; TD3's delayed actor updates are
+  half of them);
+* per seed, the env steps of the first evaluation at >= 90 % and >= 95 % success; a seed
+  that never gets there is *censored* (inf, "not reached"), never dropped; over seeds
+  the median and the IQM with percentile-bootstrap 95 % CIs, and how many seeds got
+  there (:mod:`lapjax.stats`);
+* wall seconds to 95 % are run time only: every program is compiled ahead of time
+  (``jit(...).lower(...).compile()``) and its compile time is reported apart;
+  evaluation time is included in the wall time (it is part of running the benchmark,
+  identical for every lapjax method);
+* final success, median and p90 steps to target and their ratio to the IK minimum
+  (exact-pose steps of the analytic-IK controller from the same initial joints).
+
+Methods (``--methods``, comma-separated; default all):
+
+* ``efficient`` -- the ``efficient`` preset (TD3 + hindsight relabeling + LayerNorm
+  critics at an update-to-data ratio of 1/2); its ablations ``efficient-no-her``,
+  ``efficient-no-layernorm``, ``efficient-utd-1/16`` (fast's ratio) each change one
+  thing;
+* ``fast`` -- the ``fast`` preset (its own 800k budget unless ``--budget-of``);
+* ``paper-d2`` / ``paper-d1`` -- the paper's DDPG (DESIGN section 7) with descriptor two
+  (``paper20``) / one (``joints``), for ``--budget`` env steps per seed (the paper's
+  2000 episodes are up to 1.2M: a GPU job);
+* ``sac`` / ``ppo`` -- brax's own trainers on the same env, with lesions redrawn at every
+  reset (:mod:`lapjax.bench.peers`), evaluated by lapjax's evaluation;
+* the paper's reported values are a reference row, read off its text and Figs. 14-17.
+
+Output (``--out DIR``, default ``runs/bench-sample-efficiency``): ``METHOD.json`` per
+method (written when it finishes; a rerun skips finished methods with the same
+protocol, so an interrupted benchmark loses at most the method it was running),
+``curves.csv`` (one row per method x seed x evaluation), ``episodes.csv`` (training
+episodes of the lapjax methods), ``results.json``, ``efficiency.png`` (success vs env
+steps, median over seeds with a min-max band) and ``paper_figure.png`` (total reward
+and steps to target per episode, mean with a min/max band over seeds, as the paper's
+Figs. 14-17).  ``--smoke`` runs every method at a tiny budget and network (the suite).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+from lapjax.errors import InputError
+
+# one change each against the efficient preset
+ABLATIONS = {
+    "efficient-no-her": {"replay": "ring", "her_ratio": 0.0},
+    "efficient-no-layernorm": {"layer_norm": False},
+    "efficient-utd-1/16": {"updates_per_iter": 1},
+}
+LAPJAX_METHODS = ["efficient", *ABLATIONS, "fast", "paper-d2", "paper-d1"]
+PEER_METHODS = ["sac", "ppo"]
+ALL_METHODS = LAPJAX_METHODS + PEER_METHODS
+
+#: The paper's reported values (Yu et al. 2019, Sect. 5 and Figs. 14-17), read off its
+#: text and figures: mean over 10 training sessions.  It reports no evaluation success
+#: rate and no env-step counts; an episode is at most 600 steps, so 400 episodes are at
+#: most 240,000 env steps.
+PAPER_REPORTED = {
+    "descriptor two (paper20)": {"episodes_to_converge": 400, "max_env_steps_to_converge": 240_000,
+                                 "total_reward_converged": 120.0, "steps_to_target_converged": 150.0},
+    "descriptor one (joints)": {"episodes_to_converge": None, "note": "never reaches the target "
+                                "(600 steps every episode, total reward stays negative)"},
+}
+
+CURVE_FIELDS = ["method", "seed", "env_steps", "updates", "wall_s", "success_rate",
+                "median_steps_to_target", "p90_steps_to_target", "median_ratio_to_min",
+                "p90_ratio_to_min", "mean_total_reward"]
+EPISODE_FIELDS = ["method", "seed", "episode", "env_steps", "total_reward", "steps_to_target",
+                  "success"]
+
+SMOKE = {"hidden": (32, 32), "batch_size": 32, "warmup_steps": 256, "eval_n": 16}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--methods", default=",".join(ALL_METHODS),
+                   help=f"comma-separated subset of {','.join(ALL_METHODS)}")
+    p.add_argument("--seeds", type=int, default=5, help="seeds per method (default 5)")
+    p.add_argument("--eval-every", type=int, default=10_000, help="env steps between evaluations")
+    p.add_argument("--eval-n", type=int, default=1000, help="evaluation lesions (default 1000)")
+    p.add_argument("--lesion-seed", type=int, default=0, help="seed of the evaluation lesion set")
+    p.add_argument("--budget", type=int, default=24_000,
+                   help="env steps per seed of the paper methods (paper: 2000 x 600 = 1.2M)")
+    p.add_argument("--budget-of", action="append", default=[], metavar="METHOD=STEPS",
+                   help="env-step budget of one method (repeatable), e.g. fast=400000")
+    p.add_argument("--smoke", action="store_true", help="every method at a tiny budget (tests)")
+    p.add_argument("--out", default="runs/bench-sample-efficiency", help="output directory")
+    p.add_argument("--no-plot", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the results as JSON only")
+
+
+# --------------------------------------------------------------------------- settings
+
+
+def method_settings(method: str, *, budget: int, smoke: bool) -> dict:
+    """The full lapjax setting of a method (validated)."""
+    from lapjax import presets
+
+    if method == "efficient":
+        s, over = presets.preset("efficient"), {}
+    elif method in ABLATIONS:
+        s, over = presets.preset("efficient"), dict(ABLATIONS[method])
+    elif method == "fast":
+        s, over = presets.preset("fast"), {}
+    elif method in ("paper-d2", "paper-d1"):
+        s = presets.preset("paper")
+        over = {"descriptor": "paper20" if method == "paper-d2" else "joints",
+                "total_steps": budget}
+    else:
+        raise InputError(f"--methods: got {method!r}, allowed {', '.join(ALL_METHODS)}")
+    if smoke:
+        over.update(SMOKE)
+        if method.startswith("paper"):
+            over.update(hidden=(32, 32, 8), batch_size=16, warmup_steps=16)
+    return presets.apply_overrides(s, over)
+
+
+# --------------------------------------------------------------------------- lapjax runs
+
+
+def run_lapjax(method: str, settings: dict, *, seeds: int, eval_every: int, eval_n: int,
+               lesion_seed: int, log=None) -> dict:
+    """Train ``seeds`` vmapped seeds of a setting, evaluating every ``eval_every`` steps.
+
+    The chunk length is the evaluation interval rounded to whole vector steps; programs
+    are compiled ahead of time so ``compile_s`` and ``wall_s`` are apart.
+    """
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from lapjax import presets, training
+    from lapjax.evaluation import eval_keys, summarize_eval
+
+    n_env = settings["num_envs"]
+    s = presets.apply_overrides(settings, {"seeds": seeds, "chunk_steps": max(n_env, eval_every),
+                                           "eval_n": eval_n, "lesion_seed": lesion_seed})
+    env, cfg, prog = training.program_for(s)
+    runs = training.run_table(s, [{}])
+    hp = training.build_hparams(s, env, runs)
+    keys = training._run_keys(runs)
+    ekeys = eval_keys(lesion_seed, eval_n)
+    ep_len = int(s["episode_length"])
+
+    t0 = time.perf_counter()
+    init_c = prog.init.lower(keys, hp).compile()
+    state = init_c(keys, hp)
+    chunk_c = prog.chunk.lower(state, hp, jnp.int32(0)).compile()
+    actor = training.policy_params(state, s)
+    eval_c = prog.evaluate.lower(actor, hp, ekeys, ep_len).compile()
+    compile_s = time.perf_counter() - t0
+
+    n_params = int(sum(np.prod(x.shape[1:]) for x in jax.tree.leaves(state.agent.actor["params"])))
+    n_params += int(sum(np.prod(x.shape[1:]) for x in jax.tree.leaves(state.agent.critic["params"])))
+    curves = {r["seed"]: [] for r in runs}
+    episodes: list[list] = []
+    counts = [0] * len(runs)
+    wall = 0.0
+    n_chunks = math.ceil(s["total_steps"] / cfg.steps_per_chunk)
+    for c in range(n_chunks):
+        t1 = time.perf_counter()
+        state, out = chunk_c(state, hp, jnp.int32(c * cfg.chunk_iters))
+        out = jax.device_get(out)
+        training._check_finite(out, runs, c * cfg.chunk_iters, n_env)
+        ev = jax.device_get(eval_c(training.policy_params(state, s), hp, ekeys))
+        wall += time.perf_counter() - t1
+        episodes += [[method] + row[1:] for row in training._episode_rows(
+            out, runs, c * cfg.chunk_iters, n_env, counts)]
+        env_steps = np.asarray(state.env_steps)
+        updates = np.asarray(state.updates)
+        for r, run in enumerate(runs):
+            st = summarize_eval(jax.tree.map(lambda x: x[r], ev))
+            curves[run["seed"]].append({"env_steps": int(env_steps[r]), "updates": int(updates[r]),
+                                        "wall_s": wall, **st})
+        if log:
+            succ = [curves[run["seed"]][-1]["success_rate"] for run in runs]
+            log(f"{method}: {int(env_steps[0]):>8} env steps  eval success "
+                + " ".join(f"{x:.3f}" for x in succ) + f"  ({wall:.0f} s)")
+    for row in episodes:  # (method, seed, env_steps, episode, ...) -> EPISODE_FIELDS order
+        row[2], row[3] = row[3], row[2]
+    return {"method": method, "settings": _jsonable(s), "params": n_params,
+            "compile_s": compile_s, "curves": curves, "episodes": episodes,
+            "wall_note": "vmapped seeds share one program: wall_s is the time of all seeds together"}
+
+
+def _jsonable(s: dict) -> dict:
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in s.items()}
+
+
+# --------------------------------------------------------------------------- peers
+
+
+PEER_SMOKE = {"sac": {"hidden": (32, 32), "num_envs": 4, "batch_size": 32},
+              "ppo": {"hidden": (32, 32), "num_envs": 16, "unroll_length": 8,
+                      "batch_size": 8, "num_minibatches": 2}}
+
+
+def run_peer(method: str, *, seeds: int, eval_every: int, eval_n: int, lesion_seed: int,
+             total_steps: int, smoke: bool, log=None) -> dict:
+    """brax's trainer, one seed after another (:func:`lapjax.bench.peers.train_peer`)."""
+    from lapjax.bench import peers
+
+    curves, params, compile_s, hparams = {}, None, [], {}
+    for seed in range(seeds):
+        res = peers.train_peer(method, seed=seed, total_steps=total_steps, eval_every=eval_every,
+                               lesion_seed=lesion_seed, eval_n=eval_n,
+                               hparams=PEER_SMOKE[method] if smoke else None)
+        # time of an evaluation point = seconds since the call started minus all of the
+        # call's compilation (brax compiles during its first epoch, before any point
+        # past step 0), so it is run time like the lapjax methods' wall_s
+        comp = float(res.get("compile_s", 0.0))
+        curves[seed] = [{**p, "wall_s": max(p.get("elapsed_s", math.nan) - comp, 0.0)}
+                        for p in res["curve"]]
+        params = res.get("params_count_total", res.get("params_count"))
+        compile_s.append(float(res.get("compile_s", math.nan)))
+        hparams = res.get("hparams", {})
+        if log:
+            log(f"{method} seed {seed}: final eval success "
+                f"{res['curve'][-1]['success_rate']:.3f} ({res.get('wall_s', math.nan):.0f} s)")
+    return {"method": method, "settings": {"total_steps": total_steps,
+                                           **{k: _jsonable({"v": v})["v"] for k, v in hparams.items()
+                                              if isinstance(v, (int, float, str, bool, tuple, list))}},
+            "params": params, "compile_s": sum(compile_s) / max(len(compile_s), 1),
+            "curves": curves, "episodes": [],
+            "wall_note": "brax runs seeds one after another: wall_s is per seed"}
+
+
+# --------------------------------------------------------------------------- statistics
+
+
+def summarize_method(res: dict) -> dict:
+    """Per-seed reach points and their statistics for one method's result."""
+    from lapjax import stats
+
+    curves = res["curves"]
+    row = {"method": res["method"], "params": res["params"], "compile_s": res["compile_s"],
+           "seeds": len(curves)}
+    for thr in (0.90, 0.95):
+        tag = f"{int(thr * 100)}"
+        steps, upd, wall = [], [], []
+        for seed, cur in curves.items():
+            xs = [p["env_steps"] for p in cur]
+            ys = [p["success_rate"] for p in cur]
+            at = stats.first_reach(xs, ys, thr)
+            steps.append(at)
+            hit = [p for p in cur if p["env_steps"] == at]
+            upd.append(float(hit[0]["updates"]) if hit else math.inf)
+            wall.append(float(hit[0]["wall_s"]) if hit else math.inf)
+        row[f"env_steps_to_{tag}"] = stats.summarize_reach(steps)
+        row[f"updates_to_{tag}"] = stats.summarize_reach(upd)
+        row[f"wall_s_to_{tag}"] = stats.summarize_reach(wall)
+    finals = [cur[-1] for cur in curves.values()]
+    for k in ("success_rate", "median_steps_to_target", "p90_steps_to_target",
+              "median_ratio_to_min", "p90_ratio_to_min", "mean_total_reward"):
+        vals = [float(f.get(k, math.nan)) for f in finals]
+        row[f"final_{k}"] = {"per_seed": vals, "median": stats.median(vals) if not any(
+            math.isnan(v) for v in vals) else math.nan}
+    row["budget_env_steps"] = max(cur[-1]["env_steps"] for cur in curves.values())
+    row["final_updates"] = max(cur[-1]["updates"] for cur in curves.values())
+    return row
+
+
+def _fmt_steps(x: float) -> str:
+    if x is None or (isinstance(x, float) and math.isinf(x)):
+        return "n.r."
+    if isinstance(x, float) and math.isnan(x):
+        return "-"
+    return f"{x / 1000:.0f}k" if x >= 1000 else f"{x:.0f}"
+
+
+def table(rows: list[dict]) -> str:
+    """The benchmark table (text)."""
+    head = (f"{'method':<24} {'params':>8} {'to 90% med':>11} {'to 95% med [95% CI]':>24} "
+            f"{'IQM':>6} {'reached':>7} {'upd to 95%':>10} {'wall to 95%':>11} {'compile':>8} "
+            f"{'final':>6} {'steps med/p90':>13} {'÷IK med':>7}")
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        s95 = r["env_steps_to_95"]
+        lo, hi = s95["median_ci"]
+        wall = r["wall_s_to_95"]["median"]
+        lines.append(
+            f"{r['method']:<24} {r['params']:>8} {_fmt_steps(r['env_steps_to_90']['median']):>11} "
+            f"{_fmt_steps(s95['median']) + ' [' + _fmt_steps(lo) + ', ' + _fmt_steps(hi) + ']':>24} "
+            f"{_fmt_steps(s95['iqm']):>6} {str(s95['reached']) + '/' + str(s95['seeds']):>7} "
+            f"{_fmt_steps(r['updates_to_95']['median']):>10} "
+            f"{('n.r.' if math.isinf(wall) else f'{wall:.0f} s'):>11} {r['compile_s']:>6.1f} s "
+            f"{r['final_success_rate']['median']:>6.3f} "
+            f"{r['final_median_steps_to_target']['median']:>6.0f}/{r['final_p90_steps_to_target']['median']:<6.0f} "
+            f"{r['final_median_ratio_to_min']['median']:>7.2f}")
+    p = PAPER_REPORTED["descriptor two (paper20)"]
+    lines.append(f"{'paper (read off Figs.)':<24} descriptor two converges after ~{p['episodes_to_converge']} "
+                 f"episodes (<= {p['max_env_steps_to_converge'] // 1000}k env steps), total reward "
+                 f"~{p['total_reward_converged']:.0f}, ~{p['steps_to_target_converged']:.0f} steps "
+                 "to target; descriptor one never reaches it; no success rate reported")
+    lines.append("n.r. = not reached within the budget (censored); medians/IQM over seeds, "
+                 "CIs: percentile bootstrap over seeds")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- files
+
+
+def write_tables(out: Path, results: list[dict]) -> None:
+    import numpy as np  # noqa: F401
+
+    with open(out / "curves.csv", "w", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(CURVE_FIELDS)
+        for res in results:
+            for seed, cur in res["curves"].items():
+                for p in cur:
+                    w.writerow([res["method"], seed] + [p.get(k, math.nan) for k in CURVE_FIELDS[2:]])
+    with open(out / "episodes.csv", "w", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(EPISODE_FIELDS)
+        for res in results:
+            w.writerows(res["episodes"])
+
+
+def plot(out: Path, results: list[dict]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from lapjax.curves import _smooth, band
+
+    fig, ax = plt.subplots(figsize=(8, 5))
+    for res in results:
+        cur = list(res["curves"].values())
+        n = min(len(c) for c in cur)
+        x = np.array([p["env_steps"] for p in cur[0][:n]])
+        y = np.array([[p["success_rate"] for p in c[:n]] for c in cur])
+        line, = ax.plot(x, np.median(y, 0), label=f"{res['method']} ({len(cur)} seeds)")
+        ax.fill_between(x, y.min(0), y.max(0), color=line.get_color(), alpha=0.15)
+    ax.axhline(0.95, color="k", lw=0.8, ls="--")
+    ax.set_xscale("log")
+    ax.set_xlabel("env steps (summed over parallel envs, warm-up included)")
+    ax.set_ylabel("evaluation success (deterministic policy)")
+    ax.set_title("success vs env steps: median over seeds, band = min..max")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "efficiency.png", dpi=120)
+    plt.close(fig)
+
+    eps = [r for r in results if r["episodes"]]
+    if not eps:
+        return
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    for res in eps:
+        by_seed: dict = {}
+        for row in res["episodes"]:
+            by_seed.setdefault(row[1], []).append(row)
+        win = 20
+        ret = [_smooth(np.array([r[4] for r in rows], float), win) for rows in by_seed.values()]
+        stp = [_smooth(np.array([r[5] for r in rows], float), win) for rows in by_seed.values()]
+        for ax, ser in zip(axes, (ret, stp)):
+            m, lo, hi = band(ser)
+            x = np.arange(1, len(m) + 1)
+            line, = ax.plot(x, m, label=res["method"])
+            ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.15)
+    p = PAPER_REPORTED["descriptor two (paper20)"]
+    axes[0].axhline(p["total_reward_converged"], color="k", ls=":", lw=1,
+                    label="paper, descriptor two (read off)")
+    axes[1].axhline(p["steps_to_target_converged"], color="k", ls=":", lw=1,
+                    label="paper, descriptor two (read off)")
+    axes[0].set_ylabel("total reward per episode")
+    axes[1].set_ylabel("steps to target per episode")
+    for ax in axes:
+        ax.set_xlabel("episode (per seed; mean over seeds, band = min..max, 20-episode average)")
+        ax.set_xscale("log")
+        ax.legend(fontsize=7)
+    fig.suptitle("paper-style curves (Figs. 14-17 layout)")
+    fig.tight_layout()
+    fig.savefig(out / "paper_figure.png", dpi=120)
+    plt.close(fig)
+
+
+# --------------------------------------------------------------------------- command
+
+
+def _protocol(args, method: str, budget: int) -> dict:
+    return {"seeds": args.seeds, "eval_every": args.eval_every, "eval_n": args.eval_n,
+            "lesion_seed": args.lesion_seed, "budget": budget, "smoke": bool(args.smoke)}
+
+
+def _parse(args) -> tuple[list[str], dict]:
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    bad = [m for m in methods if m not in ALL_METHODS]
+    if bad or not methods:
+        raise InputError(f"--methods: got {args.methods!r}, allowed a comma-separated subset of "
+                         f"{', '.join(ALL_METHODS)}")
+    for name in ("seeds", "eval_every", "eval_n", "budget"):
+        v = getattr(args, name)
+        if v < 1:
+            raise InputError(f"--{name.replace('_', '-')}: got {v}, allowed >= 1")
+    if args.lesion_seed < 0:
+        raise InputError(f"--lesion-seed: got {args.lesion_seed}, allowed >= 0")
+    budgets = {}
+    for item in args.budget_of:
+        m, _, v = item.partition("=")
+        if m not in ALL_METHODS or not v.isdigit() or int(v) < 1:
+            raise InputError(f"--budget-of: got {item!r}, allowed METHOD=STEPS with METHOD in "
+                             f"{', '.join(ALL_METHODS)} and STEPS >= 1")
+        budgets[m] = int(v)
+    return methods, budgets
+
+
+def run(args) -> int:
+    import jax
+
+    methods, budgets = _parse(args)
+    if args.smoke:
+        args.eval_every, args.eval_n = min(args.eval_every, 1000), min(args.eval_n, 16)
+        args.budget = min(args.budget, 2000)
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"--out: cannot create {str(out)!r} ({e.strerror})") from None
+
+    def log(msg):
+        print(msg, file=sys.stderr, flush=True)
+
+    results = []
+    for m in methods:
+        if m in PEER_METHODS:
+            budget = budgets.get(m, 2000 if args.smoke else 100_000)
+        else:
+            s = method_settings(m, budget=args.budget, smoke=args.smoke)
+            budget = budgets.get(m, 2000 if args.smoke else s["total_steps"])
+        proto = _protocol(args, m, budget)
+        path = out / (m.replace("/", "_") + ".json")
+        if path.exists():
+            old = json.loads(path.read_text())
+            if old.get("protocol") == proto:
+                log(f"{m}: finished earlier with the same protocol, reusing {path}")
+                old["curves"] = {int(k): v for k, v in old["curves"].items()}
+                results.append(old)
+                continue
+        log(f"{m}: {args.seeds} seeds x {budget} env steps")
+        if m in PEER_METHODS:
+            res = run_peer(m, seeds=args.seeds, eval_every=args.eval_every, eval_n=args.eval_n,
+                           lesion_seed=args.lesion_seed, total_steps=budget, smoke=args.smoke,
+                           log=log)
+        else:
+            from lapjax import presets
+
+            s = presets.apply_overrides(s, {"total_steps": budget})
+            res = run_lapjax(m, s, seeds=args.seeds, eval_every=args.eval_every,
+                             eval_n=args.eval_n, lesion_seed=args.lesion_seed, log=log)
+        res["protocol"] = proto
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(res))
+        tmp.replace(path)
+        results.append(res)
+
+    rows = [summarize_method(r) for r in results]
+    device = jax.devices()[0]
+    report = {"device": {"platform": device.platform, "kind": device.device_kind,
+                         "count": jax.device_count()},
+              "protocol": {"seeds": args.seeds, "eval_every": args.eval_every,
+                           "eval_n": args.eval_n, "lesion_seed": args.lesion_seed,
+                           "task": "5 mm / 0.05 rad per step / 600 steps, random lesions",
+                           "smoke": bool(args.smoke)},
+              "methods": rows, "paper_reported": PAPER_REPORTED}
+    from lapjax.stats import finite_or_none
+
+    report = finite_or_none(report)
+    write_tables(out, results)
+    (out / "results.json").write_text(json.dumps(report, indent=1))
+    if not args.no_plot:
+        plot(out, results)
+    if args.json:
+        print(json.dumps(report, indent=1))
+    else:
+        print(table(rows))
+        print(f"-> {out}/results.json, curves.csv, episodes.csv"
+              + ("" if args.no_plot else ", efficiency.png, paper_figure.png"))
+    return 0

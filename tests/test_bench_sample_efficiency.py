@@ -1,0 +1,91 @@
+"""``lapjax bench sample-efficiency --smoke``: every method runs, JSON has every row."""
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from lapjax.bench import sample_efficiency as se
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    out = tmp_path_factory.mktemp("se")
+    cmd = [sys.executable, "-m", "lapjax.cli", "bench", "sample-efficiency", "--smoke",
+           "--seeds", "2", "--out", str(out), "--json"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=1500)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return out, json.loads(res.stdout), res
+
+
+def test_smoke_json_has_every_method(smoke):
+    out, rep, _ = smoke
+    names = [m["method"] for m in rep["methods"]]
+    assert names == se.ALL_METHODS
+    for m in rep["methods"]:
+        for key in ("env_steps_to_90", "env_steps_to_95", "updates_to_95", "wall_s_to_95"):
+            r = m[key]
+            assert r["seeds"] == 2 and len(r["per_seed"]) == 2
+            assert r["reached"] == sum(x is not None for x in r["per_seed"])
+        assert m["params"] > 0 and m["compile_s"] >= 0
+        assert 0.0 <= m["final_success_rate"]["median"] <= 1.0
+        assert m["budget_env_steps"] >= 1000 and m["final_updates"] > 0
+    assert "descriptor two (paper20)" in rep["paper_reported"]
+    assert rep["device"]["platform"] == "cpu"
+    for f in ("curves.csv", "episodes.csv", "results.json", "efficiency.png", "paper_figure.png"):
+        assert (out / f).stat().st_size > 0
+
+
+def test_smoke_curves_count_env_steps_and_updates(smoke):
+    import csv
+
+    out, rep, _ = smoke
+    rows = list(csv.DictReader(open(out / "curves.csv")))
+    by = {}
+    for r in rows:
+        by.setdefault((r["method"], r["seed"]), []).append(r)
+    assert {m for m, _ in by} == set(se.ALL_METHODS)
+    for (m, _), cur in by.items():
+        steps = [int(float(r["env_steps"])) for r in cur]
+        upd = [int(float(r["updates"])) for r in cur]
+        assert steps == sorted(steps) and upd == sorted(upd), m
+        assert all(0.0 <= float(r["success_rate"]) <= 1.0 for r in cur)
+    # the efficient preset's counts: 16 envs per vector step, 8 updates per vector step
+    # once past the warm-up (256 env steps in the smoke setting)
+    eff = by[("efficient", "0")]
+    for r in eff:
+        n = int(r["env_steps"])
+        assert n % 16 == 0
+        assert int(r["updates"]) == 8 * (n // 16 - 256 // 16 + 1)
+
+
+def test_rerun_reuses_finished_methods(smoke, tmp_path):
+    out, rep, _ = smoke
+    cmd = [sys.executable, "-m", "lapjax.cli", "bench", "sample-efficiency", "--smoke",
+           "--seeds", "2", "--out", str(out), "--methods", "efficient,paper-d1", "--no-plot"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stderr.count("finished earlier with the same protocol") == 2
+    assert "efficient" in res.stdout and "paper (read off Figs.)" in res.stdout
+
+
+@pytest.mark.parametrize("argv", [["--methods", "efficient,nope"], ["--seeds", "0"],
+                                  ["--budget-of", "fast=abc"], ["--eval-every", "-5"]])
+def test_bad_flags_exit_2(argv, tmp_path):
+    res = subprocess.run([sys.executable, "-m", "lapjax.cli", "bench", "sample-efficiency",
+                          "--out", str(tmp_path), *argv], capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 2
+    assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_summary_censors_unreached_seeds():
+    cur = {0: [{"env_steps": 10, "updates": 5, "wall_s": 1.0, "success_rate": 0.96}],
+           1: [{"env_steps": 10, "updates": 5, "wall_s": 1.0, "success_rate": 0.5}]}
+    res = {"method": "x", "params": 1, "compile_s": 0.0, "curves": cur}
+    row = se.summarize_method(res)
+    assert row["env_steps_to_95"]["per_seed"] == [10.0, math.inf]
+    assert row["env_steps_to_95"]["reached"] == 1
+    assert math.isinf(row["env_steps_to_95"]["median"])

@@ -1,0 +1,52 @@
+"""Censored statistics over seeds against scipy and hand-worked cases."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, strategies as st
+from scipy import stats as sps
+
+from lapjax import stats
+
+
+@given(st.lists(st.floats(0, 1e6, allow_nan=False), min_size=1, max_size=40))
+def test_iqm_is_scipy_trim_mean_and_median_is_numpy(xs):
+    assert stats.iqm(xs) == pytest.approx(sps.trim_mean(xs, 0.25), rel=1e-9, abs=1e-6)
+    assert stats.median(xs) == pytest.approx(float(np.median(xs)), rel=1e-12, abs=1e-9)
+
+
+def test_censored_seeds_are_kept_not_dropped():
+    # 5 seeds, 2 never reached: the median is the 3rd smallest, the IQM keeps the middle
+    # three (20k, 30k, inf) -> censored; dropping them would have said 15k / 15k
+    v = [10e3, 20e3, 30e3, math.inf, math.inf]
+    assert stats.median(v) == 30e3
+    assert math.isinf(stats.iqm(v))
+    s = stats.summarize_reach(v)
+    assert s["reached"] == 3 and s["seeds"] == 5
+    assert math.isinf(stats.median([1.0, math.inf]))
+    assert math.isinf(stats.median([math.inf] * 3))
+    assert stats.first_reach([10, 20, 30], [0.5, 0.96, 0.94], 0.95) == 20
+    assert math.isinf(stats.first_reach([10, 20], [0.5, 0.9], 0.95))
+
+
+def test_bootstrap_ci_matches_direct_resampling_and_covers():
+    rng = np.random.default_rng(1)
+    x = rng.normal(100.0, 10.0, 12)
+    lo, hi = stats.bootstrap_ci(x, np.mean, n_boot=4000, seed=3)
+    # the same resamples, done directly
+    idx = np.random.default_rng(3).integers(0, x.size, (4000, x.size))
+    boots = x[idx].mean(1)
+    assert lo == np.percentile(boots, 2.5, method="lower")
+    assert hi == np.percentile(boots, 97.5, method="higher")
+    # and close to scipy's percentile bootstrap of the mean
+    ref = sps.bootstrap((x,), np.mean, n_resamples=4000, method="percentile",
+                        random_state=np.random.default_rng(0)).confidence_interval
+    assert abs(lo - ref.low) < 2.0 and abs(hi - ref.high) < 2.0
+    assert lo < x.mean() < hi
+
+
+def test_bootstrap_with_censoring_has_an_open_end():
+    lo, hi = stats.bootstrap_ci([10.0, 20.0, math.inf, math.inf, 30.0], stats.median)
+    assert math.isfinite(lo) and math.isinf(hi)
+    assert stats.finite_or_none({"a": [math.inf, 1.0]}) == {"a": [None, 1.0]}
