@@ -462,13 +462,27 @@ def plan(params: PlannerParams, lesion, *, n_azimuth: int = 720, curve: str = "e
 # ----------------------------------------------------------------------------- validation
 
 
+# Physically sensible ranges of the user-set sizes (docs/INPUTS.md): (low, high, unit).
+# A human abdomen and a bedside arm: every length in [1 cm, 1 m], the insufflated gas
+# in [0.1 L, 20 L] (clinical pneumoperitoneum is 3-6 L), the base and the room's free
+# area within 5 m of the patient's centre.  ``validate`` and ``lapjax plan`` enforce them.
+BOUNDS: dict[str, tuple[float, float, str]] = {
+    "a_p": (0.01, 1.0, "m"), "b_p": (0.01, 1.0, "m"), "h": (0.01, 1.0, "m"),
+    "gas_volume": (1e-4, 0.02, "m³"), "a2": (0.01, 1.0, "m"), "a3": (0.01, 1.0, "m"),
+    "a4": (0.01, 1.0, "m"), "d7_max": (0.01, 1.0, "m"), "d_min": (0.01, 1.0, "m"),
+    "z5": (0.01, 1.0, "m"), "base_xy": (-5.0, 5.0, "m"), "x_min": (-5.0, 5.0, "m"),
+}
+
+
 def validate(params: PlannerParams, lesion=None) -> None:
     """Check user input at the Python boundary; raise :class:`InputError` naming the value.
 
-    Works on a single (unbatched) ``PlannerParams``. Checks: positive sizes, α in
-    (0°, 90°), finite values, a non-zero normal, links with a crank, base outside the
-    body and in the room's free area, and (if given) a finite lesion strictly inside the
-    abdomen.
+    Works on a single (unbatched) ``PlannerParams``. Checks: finite values, sizes within
+    :data:`BOUNDS` (lengths 0.01..1 m, gas volume 1e-4..0.02 m³, base and x_min within
+    ±5 m), α in (0°, 90°), d_min < d7_max, a non-zero normal, links with a crank, base
+    outside the body and in the room's free area, and (if given) a finite lesion strictly
+    inside the abdomen with the verification plane above it and below the dome's top
+    (lesion z < z5 < c_p).
     """
     g = {k: np.asarray(getattr(params, k), np.float64) for k in params.__dataclass_fields__}
     for k, v in g.items():
@@ -476,10 +490,13 @@ def validate(params: PlannerParams, lesion=None) -> None:
             raise InputError(f"{k}: got {v.tolist()}, must be finite")
     names = {"a_p": "patient half-width a_p", "b_p": "patient half-length b_p", "h": "thickness h",
              "gas_volume": "gas volume", "a2": "link a2", "a3": "link a3", "a4": "link a4",
-             "d7_max": "insertion range d7_max", "d_min": "viewing distance d_min"}
-    for k, label in names.items():
-        if g[k] <= 0:
-            raise InputError(f"{label}: got {float(g[k]):g} m, must be > 0")
+             "d7_max": "insertion range d7_max", "d_min": "viewing distance d_min",
+             "z5": "verification plane z5", "base_xy": "base P_b (x, y)",
+             "x_min": "room free area x_min"}
+    for k, (lo, hi, unit) in BOUNDS.items():
+        for x in np.atleast_1d(g[k]):
+            if not lo - 1e-6 * abs(lo) <= x <= hi + 1e-6 * abs(hi):  # float32-stored bounds pass
+                raise InputError(f"{names[k]}: got {float(x):g} {unit}, allowed {lo:g}..{hi:g} {unit}")
     if g["d_min"] >= g["d7_max"]:
         raise InputError(f"viewing distance d_min = {float(g['d_min']):g} m: must be < d7_max = {float(g['d7_max']):g} m")
     if not 0.0 < g["alpha"] < math.pi / 2:
@@ -509,3 +526,7 @@ def validate(params: PlannerParams, lesion=None) -> None:
                 f"lesion {tuple(round(float(v), 6) for v in les)}: outside the abdomen "
                 f"(need x²/a_p² + y²/b_p² + z²/c_p² < 1 with c_p = {c_p:.4f} m, and z >= 0)"
             )
+        if not les[2] < g["z5"] < c_p:
+            raise InputError(
+                f"verification plane z5: got {float(g['z5']):g} m, allowed between the lesion's "
+                f"z = {les[2]:g} m and the top of the abdomen c_p = {c_p:.4f} m")

@@ -387,12 +387,27 @@ def load_sweep(path: str | Path) -> tuple[str | None, dict, dict[str, list]]:
     overrides) and ``[grid]`` (key -> list of numeric values; the Cartesian product
     becomes the vmapped run axis, seeds innermost)."""
     path = Path(path)
+    if path.is_dir():
+        raise InputError(f"--sweep: got {str(path)!r}, allowed a TOML file (it is a directory)")
     try:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise InputError(f"--sweep: no such file {str(path)!r}") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"--sweep: got {str(path)!r}, cannot be read ({e})") from None
     except tomllib.TOMLDecodeError as e:
         raise InputError(f"--sweep: {path} is not valid TOML: {e}") from None
+    unknown = sorted(set(data) - {"preset", "seeds", "set", "grid"})
+    if unknown:
+        raise InputError(f"--sweep: unknown key {unknown[0]!r} in {path}; allowed preset, seeds, "
+                         "[set], [grid]")
+    for table in ("set", "grid"):
+        if not isinstance(data.get(table, {}), dict):
+            raise InputError(f"--sweep: {table}: got {data[table]!r}, allowed a table "
+                             f"([{table}] with key = value lines)")
+    if "preset" in data and not isinstance(data["preset"], str):
+        raise InputError(f"--sweep: preset: got {data['preset']!r}, allowed "
+                         f"{', '.join(sorted(PRESETS))}")
     fixed = dict(data.get("set", {}))
     if "seeds" in data:
         fixed["seeds"] = data["seeds"]

@@ -28,6 +28,7 @@ def test_brax_import_prints_nothing_on_stdout():
                        capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-2000:]
     assert p.stdout == ""
+    assert "Failed to import" not in p.stderr  # the unused warp backend's notice is dropped
 
 
 def test_plan_json():

@@ -26,13 +26,13 @@ def evaluate_run(run_dir, lesion_seed: int | None = None, n: int | None = None) 
 
     from lapjax import training
 
+    if n is not None and n < 1:
+        raise InputError(f"--n: got {n}, allowed >= 1")
+    if lesion_seed is not None and not 0 <= lesion_seed <= 2**32 - 1:
+        raise InputError(f"--lesion-seed: got {lesion_seed}, allowed 0..{2**32 - 1}")
     settings, runs, env, prog, hp, state = training.load_run(run_dir)
     seed = settings["lesion_seed"] if lesion_seed is None else lesion_seed
     n = settings["eval_n"] if n is None else n
-    if n < 1:
-        raise InputError(f"--n: got {n}, allowed >= 1")
-    if seed < 0:
-        raise InputError(f"--lesion-seed: got {seed}, allowed >= 0")
     ev = jax.device_get(prog.evaluate(training.policy_params(state, settings), hp, training.eval_keys(seed, n),
                                       int(settings["episode_length"])))
     per = []

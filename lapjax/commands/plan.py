@@ -37,6 +37,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plot", metavar="FILE.png", help="draw the plan")
 
 
+_LABELS = {"a_p": "patient half-width a_p", "b_p": "patient half-length b_p",
+           "h": "body thickness h", "gas_volume": "insufflated gas volume",
+           "a2": "link o1o2", "a3": "link o2o3", "a4": "link o3o4",
+           "d7_max": "insertion joint range", "x_min": "room free area x > x_min",
+           "z5": "verification plane height", "base": "base P_b (x, y)"}
+
+
+def _check_range(name: str, values) -> None:
+    """A raw CLI value against :data:`lapjax.planner.BOUNDS`, before float32 conversion
+    (so ``--a-p 1e40`` is reported as 1e+40, not inf); the message names the flag."""
+    from lapjax.planner import BOUNDS
+
+    lo, hi, unit = BOUNDS["base_xy" if name == "base" else name]
+    for v in values:
+        if not (math.isfinite(v) and lo <= v <= hi):
+            raise InputError(f"--{name.replace('_', '-')}: got {v:g} {unit}, allowed "
+                             f"{lo:g}..{hi:g} {unit} ({_LABELS[name]})")
+
+
 def params_from_args(args: argparse.Namespace):
     """PlannerParams from the preset plus overrides; validated (raises InputError)."""
     from lapjax.planner import PlannerParams
@@ -45,19 +64,24 @@ def params_from_args(args: argparse.Namespace):
     for name in ("a_p", "b_p", "h", "gas_volume", "a2", "a3", "a4", "d7_max", "x_min", "z5"):
         v = getattr(args, name, None)
         if v is not None:
+            _check_range(name, [v])
             over[name] = v
     if args.alpha_deg is not None:
         if not math.isfinite(args.alpha_deg) or not 0.0 < args.alpha_deg < 90.0:
             raise InputError(f"--alpha-deg: got {args.alpha_deg:g}, allowed (0, 90) degrees")
         over["alpha"] = math.radians(args.alpha_deg)
     if args.base is not None:
+        _check_range("base", args.base)
         over["base_xy"] = tuple(args.base)
     if args.normal is not None:
+        if not all(math.isfinite(v) for v in args.normal) or not any(args.normal):
+            raise InputError(f"--normal: got {' '.join(f'{v:g}' for v in args.normal)}, "
+                             "allowed a finite non-zero vector")
         over["normal"] = tuple(args.normal)
     if "x_min" not in over and "a_p" in over:
         over["x_min"] = over["a_p"]
-    if args.n_azimuth < 16:
-        raise InputError(f"--n-azimuth: got {args.n_azimuth}, must be >= 16")
+    if not 16 <= args.n_azimuth <= 100_000:
+        raise InputError(f"--n-azimuth: got {args.n_azimuth}, allowed 16..100000")
     return PlannerParams.create(**over)
 
 
@@ -115,6 +139,10 @@ def run(args: argparse.Namespace) -> int:
 
     from lapjax.planner import plan, validate
 
+    if args.plot:  # before any output: a bad path must not follow a printed report
+        from lapjax.commands._paths import check_output_file, image_suffixes
+
+        check_output_file("--plot", args.plot, image_suffixes())
     params = params_from_args(args)
     lesion = tuple(args.lesion) if args.lesion is not None else PAPER_LESION
     validate(params, lesion)

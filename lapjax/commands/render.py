@@ -40,8 +40,13 @@ def _check(args) -> None:
         raise InputError(f"--every: got {args.every}, allowed >= 1")
     if args.run is not None and not os.path.isdir(args.run):
         raise InputError(f"--run: got {args.run!r}, allowed an existing run directory (from lapjax train)")
-    if not str(args.out).lower().endswith(".gif"):
-        raise InputError(f"--out: got {args.out!r}, allowed a path ending in .gif")
+    if not 0 <= args.seed <= 2**32 - 1:
+        raise InputError(f"--seed: got {args.seed}, allowed 0..{2**32 - 1}")
+    from lapjax.commands._paths import check_output_file, image_suffixes
+
+    check_output_file("--out", args.out, (".gif",))
+    if args.png is not None:
+        check_output_file("--png", args.png, image_suffixes())
 
 
 def run(args: argparse.Namespace) -> int:

@@ -58,8 +58,12 @@ def resolve(args) -> tuple[dict, dict]:
 
 
 def run(args) -> int:
+    from pathlib import Path
+
     from lapjax import training
 
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise InputError(f"--out: got {args.out!r}, allowed a run directory (it is a file)")
     explicit = any([args.preset, args.seeds, args.descriptor, args.reward, args.total_steps,
                     args.set, args.sweep])
     if args.resume and not explicit:
