@@ -57,7 +57,8 @@ def rollout():
                 return s, (s.pipeline_state.task.lesion3, s.info["steps"],
                            s.info["truncation"], s.done, s.info["min_steps"])
 
-            return s0, jax.lax.scan(f, s0, None, length=T)[1]
+            s1, ys = jax.lax.scan(f, s0, None, length=T)
+            return s0, ys, s1
 
         return roll(fresh), roll(brax)
 
@@ -68,7 +69,7 @@ def rollout():
 
 
 def test_fresh_reset_draws_new_lesions_brax_repeats_the_first(rollout):
-    (s0f, (lesf, _, _, donef, msf)), (s0b, (lesb, _, _, doneb, msb)) = rollout
+    (s0f, (lesf, _, _, donef, msf), _), (s0b, (lesb, _, _, doneb, msb), _) = rollout
     assert donef[L - 1].all() and doneb[L - 1].all()  # forced done: the step limit
     first = s0f.pipeline_state.task.lesion3
     np.testing.assert_array_equal(first, s0b.pipeline_state.task.lesion3)  # same reset
@@ -87,7 +88,7 @@ def test_fresh_reset_draws_new_lesions_brax_repeats_the_first(rollout):
 
 
 def test_episode_bookkeeping_matches_brax(rollout):
-    (s0f, (_, stepsf, truncf, donef, _)), (_, (_, stepsb, truncb, doneb, _)) = rollout
+    (s0f, (_, stepsf, truncf, donef, _), _), (_, (_, stepsb, truncb, doneb, _), _) = rollout
     # exactly brax's EpisodeWrapper/AutoReset bookkeeping: steps 1..L, truncation and
     # done on step L, then the counter restarts (0 at the next step's start, so 1 after)
     want_steps = np.array([1, 2, 3, 4, 1, 2, 3, 4, 1], np.float32)[:, None] * np.ones(N)
@@ -102,22 +103,21 @@ def test_episode_bookkeeping_matches_brax(rollout):
 
 
 def test_wrapper_keeps_state_structure(rollout):
+    (s0, _, s1), _ = rollout
+    assert jax.tree.structure(s0) == jax.tree.structure(s1)
+    assert jax.tree.map(lambda a: (a.shape, a.dtype), s0) == \
+        jax.tree.map(lambda a: (a.shape, a.dtype), s1)
+    assert set(s0.metrics) == set(s1.metrics)
+    assert {"steps", "truncation", "episode_done", "episode_metrics", KEY_INFO} <= set(s0.info)
+    assert "first_pipeline_state" not in s0.info
     env = LaparoscopeEnv(descriptor="fine", reward="paper", episode_length=None)
-    w = wrap_fresh(env, L)
-    assert isinstance(w, FreshLesionAutoReset)
-    s = jax.eval_shape(w.reset, jax.random.split(jax.random.PRNGKey(0), N))
-    s2 = jax.eval_shape(w.step, s, jnp.zeros((N, 3)))
-    assert jax.tree.structure(s) == jax.tree.structure(s2)
-    assert jax.tree.map(lambda a: (a.shape, a.dtype), s) == \
-        jax.tree.map(lambda a: (a.shape, a.dtype), s2)
-    assert set(s.metrics) == set(s2.metrics)
-    assert {"steps", "truncation", "episode_done", "episode_metrics"} <= set(s.info)
+    assert isinstance(wrap_fresh(env, L), FreshLesionAutoReset)
 
 
-def _check_run(res, method, total):
+def _check_run(res, method, total, n_rows):
     assert res["method"] == method
     curve = res["curve"]
-    assert len(curve) == 2 and curve[0]["env_steps"] == 0 and curve[0]["updates"] == 0
+    assert len(curve) == n_rows and curve[0]["env_steps"] == 0 and curve[0]["updates"] == 0
     assert curve[-1]["env_steps"] >= total and curve[-1]["updates"] > 0
     for row in curve:
         assert row["n"] == 8
@@ -128,23 +128,28 @@ def _check_run(res, method, total):
 
 
 def test_train_peer_sac_tiny(fast_compile):
-    hp = dict(num_envs=8, batch_size=32, grad_updates_per_step=2, min_replay_size=0,
+    # 2048 env steps: 32 training steps of 64 envs x 2 updates, one per epoch (an epoch
+    # scan of trip count 1 compiles cheaply), evaluated on 8 lesions after each
+    hp = dict(num_envs=64, batch_size=32, grad_updates_per_step=2, min_replay_size=0,
               hidden=(32, 32))
-    res = train_peer("sac", seed=0, total_steps=400, eval_every=400, lesion_seed=0,
+    res = train_peer("sac", seed=0, total_steps=2048, eval_every=64, lesion_seed=0,
                      eval_n=8, episode_length=20, hparams=hp)
-    _check_run(res, "sac", 400)
-    # 400 env steps / 8 envs = 50 training steps of 2 updates each
-    assert res["curve"][-1] == {**res["curve"][-1], "env_steps": 400, "updates": 100}
+    _check_run(res, "sac", 2048, 33)
+    assert [r["env_steps"] for r in res["curve"]] == list(range(0, 2049, 64))
+    assert [r["updates"] for r in res["curve"]] == list(range(0, 65, 2))
 
 
 def test_train_peer_ppo_tiny(fast_compile):
-    hp = dict(num_envs=8, batch_size=8, num_minibatches=2, unroll_length=10,
+    # 2560 env steps: one PPO iteration of 128 envs x 20 steps (batch 64 x 2 minibatches
+    # = one unroll), 2 x 2 updates; one epoch (brax compiles its PPO epoch again on the
+    # second call, whatever the wrapper, so more epochs would double the compile time)
+    hp = dict(num_envs=128, batch_size=64, num_minibatches=2, unroll_length=20,
               num_updates_per_batch=2, hidden=(32, 32))
-    res = train_peer("ppo", seed=0, total_steps=400, eval_every=400, lesion_seed=0,
+    res = train_peer("ppo", seed=0, total_steps=2560, eval_every=2560, lesion_seed=0,
                      eval_n=8, episode_length=20, hparams=hp)
-    _check_run(res, "ppo", 400)
-    # 160 env steps per PPO iteration -> 3 iterations (480 steps) of 2 x 2 updates
-    assert res["curve"][-1]["env_steps"] == 480 and res["curve"][-1]["updates"] == 12
+    _check_run(res, "ppo", 2560, 2)
+    assert [r["env_steps"] for r in res["curve"]] == [0, 2560]
+    assert [r["updates"] for r in res["curve"]] == [0, 4]
 
 
 def test_train_peer_rejects_bad_input():

@@ -370,6 +370,9 @@ def train_peer(method: str, *, seed: int, total_steps: int, eval_every: int,
         if not counts:
             counts["policy"] = _params_size(params[1])
         c0, e0 = clock.total(), time.time()
+        # host copies: brax's step-0 params carry weak types its later ones do not,
+        # which would compile the evaluation twice
+        params = jax.device_get(params)
         out = jax.block_until_ready(evaluator(make_policy)(params))
         dc = clock.total() - c0
         timing["eval_compile_s"] += dc
