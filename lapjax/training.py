@@ -377,12 +377,40 @@ def build_env(settings: dict):
                           episode_length=int(settings["episode_length"]))
 
 
-def build_config(settings: dict) -> TrainConfig:
-    """The static TrainConfig of a (validated) setting; the budget is rounded up to
-    whole chunks (``chunk_iters = chunk_steps // num_envs`` iterations each)."""
+class Budget(NamedTuple):
+    """A run's exact budget in iterations (one iteration = one env step of every env).
+
+    ``total_iters = ceil(total_steps / num_envs)``: the run trains ``total_steps`` env
+    steps, rounded up by less than one vector step.  The chunks are ``chunk_iters =
+    max(1, chunk_steps // num_envs)`` iterations each, except the last, which has
+    ``last_iters`` (<= chunk_iters) -- a second compiled chunk program when it is shorter
+    (:func:`chunk_program`, compiled once per length through the program cache)."""
+
+    chunk_iters: int
+    n_chunks: int
+    last_iters: int
+    total_iters: int
+    env_steps: int  # total_iters * num_envs
+
+    def iters_of(self, c: int) -> int:
+        return self.last_iters if c == self.n_chunks - 1 else self.chunk_iters
+
+
+def budget(settings: dict) -> Budget:
     n = settings["num_envs"]
     chunk_iters = max(1, settings["chunk_steps"] // n)
-    n_chunks = max(1, math.ceil(settings["total_steps"] / (chunk_iters * n)))
+    total_iters = max(1, -(-settings["total_steps"] // n))
+    n_chunks = -(-total_iters // chunk_iters)
+    return Budget(chunk_iters, n_chunks, total_iters - (n_chunks - 1) * chunk_iters,
+                  total_iters, total_iters * n)
+
+
+def build_config(settings: dict) -> TrainConfig:
+    """The static TrainConfig of a (validated) setting: chunks of ``chunk_iters =
+    chunk_steps // num_envs`` iterations, ``n_chunks`` of them.  The exact budget (a
+    shorter last chunk) is :func:`budget`; ``TrainConfig.total_iters`` is an upper bound."""
+    b = budget(settings)
+    n, chunk_iters, n_chunks = settings["num_envs"], b.chunk_iters, b.n_chunks
     spec = NetworkSpec(hidden=tuple(settings["hidden"]), action_layer=settings["action_layer"],
                        batch_norm=settings["batch_norm"], init=settings["init"],
                        td3=settings["td3"], policy_delay=settings["policy_delay"],
@@ -431,7 +459,7 @@ def build_hparams(settings: dict, env, runs: list[dict]) -> HParams:
                    eps_decay_episodes=f32("eps_decay_episodes"), noise_std=f32("noise_std"),
                    lr_final=f32("lr_final"), noise_final=f32("noise_final"),
                    ou_theta=f32("ou_theta"),
-                   horizon=jnp.full((B,), build_config(settings).total_iters, jnp.float32),
+                   horizon=jnp.full((B,), budget(settings).total_iters, jnp.float32),
                    env=env_p, her_ratio=f32("her_ratio"))
 
 
@@ -452,7 +480,7 @@ def compile_program(cfg: TrainConfig, env) -> Program:
     return Program(tr, init, chunk, evaluate)
 
 
-@functools.lru_cache(maxsize=4)
+@functools.lru_cache(maxsize=8)
 def _cached_program(cfg: TrainConfig, descriptor: str, reward: str, episode_length: int):
     env = build_env({"descriptor": descriptor, "reward": reward,
                      "episode_length": episode_length})
@@ -468,6 +496,15 @@ def program_for(settings: dict):
     env, prog = _cached_program(replace_config(cfg, n_chunks=1), settings["descriptor"],
                                 settings["reward"], int(settings["episode_length"]))
     return env, cfg, prog
+
+
+def chunk_program(settings: dict, iters: int):
+    """The jitted vmapped chunk of ``iters`` iterations for a setting (the full-length
+    one of :func:`program_for`, or the shorter last chunk of an exact budget); cached
+    like :func:`program_for`, so each length is compiled once per process."""
+    cfg = replace_config(build_config(settings), n_chunks=1, chunk_iters=iters)
+    return _cached_program(cfg, settings["descriptor"], settings["reward"],
+                           int(settings["episode_length"]))[1].chunk
 
 
 def policy_params(state: TrainState, settings: dict) -> PyTree:
@@ -553,17 +590,25 @@ def _check_finite(out: ChunkOut, runs: list[dict], start_iter: int, num_envs: in
             "checkpoint is kept")
 
 
+CSV_NEWLINE = "\n"  # metrics.csv / eval.csv: one line ending everywhere, byte-stable on resume
+
+
 def _truncate_csv(path, n_rows: int, header: list[str]) -> None:
     from pathlib import Path
 
     path = Path(path)
-    lines = path.read_text().splitlines(keepends=True) if path.exists() else []
+    # newline="": keep the bytes as written (every line ends in "\n", CSV_NEWLINE)
+    lines = []
+    if path.exists():
+        with open(path, newline="") as fh:
+            lines = fh.read().splitlines(keepends=True)
     keep = [",".join(header) + "\n"] + lines[1:1 + n_rows]
     if len(keep) - 1 < n_rows:
         raise ValueError(f"{path} has fewer rows ({len(keep) - 1}) than its checkpoint "
                          f"records ({n_rows}); the run directory is inconsistent")
     tmp = path.with_suffix(".tmp")
-    tmp.write_text("".join(keep))
+    with open(tmp, "w", newline="") as fh:
+        fh.write("".join(keep))
     tmp.replace(path)
 
 
@@ -582,11 +627,17 @@ def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = F
                  plot: bool = True) -> dict:
     """Train every run (grid point x seed) as one vmapped program; write DIR's files.
 
+    The budget is exact (:func:`budget`): ``total_steps`` env steps rounded up to whole
+    steps of all ``num_envs`` envs (said on stderr when it rounds), the last chunk
+    shorter when the chunk does not divide it.  ``metrics.csv`` / ``eval.csv`` end every
+    line in ``"\n"`` and a resume rewrites them byte for byte.
+
     ``max_chunks`` stops after that many chunks in this call (tests use it to simulate a
     killed process; ``resume=True`` continues).  Returns the summary dict.
     """
     import csv
     import json
+    import sys
     import time
     from pathlib import Path
 
@@ -616,6 +667,12 @@ def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = F
         ckpt.write_run_json(out, record)
 
     env, cfg, prog = program_for(settings)
+    bud = budget(settings)
+    n_env = cfg.num_envs
+    if bud.env_steps != settings["total_steps"]:
+        print(f"lapjax: total_steps {settings['total_steps']} is not a multiple of num_envs "
+              f"{n_env}: training {bud.env_steps} env steps ({bud.total_iters} steps of all "
+              f"{n_env} envs)", file=sys.stderr)
     hp = build_hparams(settings, env, runs)
     keys = _run_keys(runs)
     ekeys = eval_keys(settings["lesion_seed"], settings["eval_n"])
@@ -637,7 +694,7 @@ def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = F
         state = prog.init(keys, hp)
         first_chunk = 0
         for name, header in (("metrics.csv", METRIC_FIELDS), ("eval.csv", EVAL_FIELDS)):
-            (out / name).write_text(",".join(header) + "\n")
+            (out / name).write_text(",".join(header) + CSV_NEWLINE, newline="")
         episode_counts = [0] * len(runs)
         metric_rows = eval_rows = 0
         wall_before = 0.0
@@ -647,31 +704,34 @@ def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = F
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=cfg.total_iters * cfg.num_envs, initial=first_chunk * cfg.steps_per_chunk,
+        bar = tqdm(total=bud.env_steps, initial=min(first_chunk * bud.chunk_iters * n_env,
+                                                    bud.env_steps),
                    unit="step", desc=f"train x{len(runs)}", dynamic_ncols=True)
     eval_every = settings["eval_every"]
-    final_stats = last_stats if first_chunk >= cfg.n_chunks else None
+    final_stats = last_stats if first_chunk >= bud.n_chunks else None
     chunks_done = 0
-    for c in range(first_chunk, cfg.n_chunks):
+    for c in range(first_chunk, bud.n_chunks):
         if max_chunks is not None and chunks_done >= max_chunks:
             break
         t0 = time.time()
-        start_iter = c * cfg.chunk_iters
-        state, chunk_out = prog.chunk(state, hp, jnp.int32(start_iter))
+        start_iter = c * bud.chunk_iters
+        iters = bud.iters_of(c)
+        chunk = prog.chunk if iters == cfg.chunk_iters else chunk_program(settings, iters)
+        state, chunk_out = chunk(state, hp, jnp.int32(start_iter))
         chunk_out = jax.device_get(chunk_out)
         dt = time.time() - t0
-        _check_finite(chunk_out, runs, start_iter, cfg.num_envs)
-        rows = _episode_rows(chunk_out, runs, start_iter, cfg.num_envs, episode_counts)
+        _check_finite(chunk_out, runs, start_iter, n_env)
+        rows = _episode_rows(chunk_out, runs, start_iter, n_env, episode_counts)
         with open(out / "metrics.csv", "a", newline="") as fh:
-            csv.writer(fh).writerows([[_fmt(v) for v in row] for row in rows])
+            csv.writer(fh, lineterminator=CSV_NEWLINE).writerows([[_fmt(v) for v in row] for row in rows])
         metric_rows += len(rows)
-        env_steps = (c + 1) * cfg.steps_per_chunk
-        is_last = c == cfg.n_chunks - 1
-        if is_last or (env_steps // eval_every) > ((env_steps - cfg.steps_per_chunk) // eval_every):
+        env_steps = (start_iter + iters) * n_env
+        is_last = c == bud.n_chunks - 1
+        if is_last or (env_steps // eval_every) > ((start_iter * n_env) // eval_every):
             ev = jax.device_get(prog.evaluate(policy_params(state, settings), hp, ekeys, ep_len))
             erows, last_stats = _eval_rows(ev, runs, env_steps, is_last)
             with open(out / "eval.csv", "a", newline="") as fh:
-                csv.writer(fh).writerows([[_fmt(v) for v in row] for row in erows])
+                csv.writer(fh, lineterminator=CSV_NEWLINE).writerows([[_fmt(v) for v in row] for row in erows])
             eval_rows += len(erows)
             if is_last:
                 final_stats = last_stats
@@ -683,10 +743,10 @@ def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = F
         if bar is not None:
             done = np.asarray(chunk_out.done)
             n_ep = max(int(done.sum()), 1)
-            bar.update(cfg.steps_per_chunk)
+            bar.update(iters * n_env)
             post = {"success": f"{float(np.asarray(chunk_out.success)[done].sum()) / n_ep:.2f}",
                     "reward": f"{float(np.asarray(chunk_out.ep_return)[done].sum()) / n_ep:.1f}",
-                    "steps/s": f"{cfg.steps_per_chunk * len(runs) / dt:.0f}"}
+                    "steps/s": f"{iters * n_env * len(runs) / dt:.0f}"}
             if last_stats is not None:
                 post["eval"] = f"{np.mean([s['success_rate'] for s in last_stats]):.2f}"
             bar.set_postfix(post)

@@ -38,8 +38,10 @@ def test_resume_equals_uninterrupted(uninterrupted, tmp_path):
         fh.write("0,0,999,999,1.0,1,1\n")
     assert checkpoint.latest_step(out) == 0
     resumed = training.run_training(_settings(), {}, out, resume=True, progress=False, plot=False)
-    assert (out / "metrics.csv").read_text() == (full / "metrics.csv").read_text()
-    assert (out / "eval.csv").read_text() == (full / "eval.csv").read_text()
+    # byte-identical, with one line ending ("\n") throughout
+    for name in ("metrics.csv", "eval.csv"):
+        assert (out / name).read_bytes() == (full / name).read_bytes()
+        assert b"\r" not in (full / name).read_bytes()
     assert _strip(resumed) == _strip(summary)
     assert summary["mean"]["env_steps"] == 480 and summary["n_runs"] == 2
     # every chunk saved; only the last `keep` steps remain
@@ -160,8 +162,8 @@ def test_sigkilled_process_resumes_bitwise(tmp_path):
     resumed = subprocess.run(_cli_args(settings, out, "--resume"),
                              capture_output=True, text=True, timeout=600)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
-    assert (out / "metrics.csv").read_text() == (full / "metrics.csv").read_text()
-    assert (out / "eval.csv").read_text() == (full / "eval.csv").read_text()
+    assert (out / "metrics.csv").read_bytes() == (full / "metrics.csv").read_bytes()
+    assert (out / "eval.csv").read_bytes() == (full / "eval.csv").read_bytes()
     got = json.loads((out / "summary.json").read_text())
     assert _strip(got) == _strip(summary)
 
@@ -201,3 +203,33 @@ def test_run_of_another_format_is_refused(uninterrupted, tmp_path):
         training.load_run(old)
     with pytest.raises(checkpoint.CheckpointError, match="run format 1"):
         training.run_training(_settings(), {}, old, resume=True, progress=False, plot=False)
+
+
+def test_budget_not_a_multiple_of_the_chunk_is_exact(tmp_path, capsys):
+    """362 env steps with 4 envs: 91 iterations (364 env steps, rounded up by less than
+    one vector step, said on stderr) in chunks of 40, 40 and a shorter last one of 11;
+    resuming after the second chunk equals the uninterrupted run bitwise."""
+    import csv
+
+    s = _settings(total_steps=362, eval_every=320)
+    b = training.budget(s)
+    assert (b.chunk_iters, b.n_chunks, b.last_iters, b.env_steps) == (40, 3, 11, 364)
+    assert training.budget(_settings(total_steps=400)).env_steps == 400
+    full = tmp_path / "full"
+    capsys.readouterr()
+    summary = training.run_training(s, {}, full, progress=False, plot=False)
+    assert "training 364 env steps" in capsys.readouterr().err
+    assert summary["mean"]["env_steps"] == 364
+    assert [r["env_steps"] for r in summary["runs"]] == [364, 364]
+    with open(full / "eval.csv") as fh:
+        ev = list(csv.DictReader(fh))
+    assert [int(r["env_steps"]) for r in ev] == [320, 320, 364, 364]
+    with open(full / "metrics.csv") as fh:
+        assert max(int(r["env_steps"]) for r in csv.DictReader(fh)) <= 364
+    out = tmp_path / "killed"
+    training.run_training(s, {}, out, progress=False, max_chunks=2, plot=False)
+    assert checkpoint.latest_step(out) == 1
+    resumed = training.run_training(s, {}, out, resume=True, progress=False, plot=False)
+    assert (out / "metrics.csv").read_bytes() == (full / "metrics.csv").read_bytes()
+    assert (out / "eval.csv").read_bytes() == (full / "eval.csv").read_bytes()
+    assert _strip(resumed) == _strip(summary)
