@@ -99,6 +99,13 @@ any brax ``train`` keyword -- and ``hidden`` -- through ``hparams``):
   ``discounting=0.98``, ``gae_lambda=0.95``, ``clipping_epsilon=0.2``,
   ``reward_scaling=1``, ``normalize_observations=True``, ``hidden=(256, 256)`` for the
   policy and value nets, ``num_eval_envs=1``, ``run_evals=False``.
+
+Measured once (SAC defaults, ``seed=0, total_steps=100_000, eval_every=20_000,
+lesion_seed=0, eval_n=200``; 2 shared CPU cores): success rate 0.08 / 0 / 0.005 /
+0.02 / 0.165 / 0.50 at 0 / 21,648 / 41,248 / 60,848 / 80,448 / 100,048 env steps
+(0 ... 24,500 updates; median steps to target 79.5 at the end, 1.67x the kinematic
+minimum); ``wall_s`` 267, ``compile_s`` 63, ``train_s`` 203, ``eval_s`` 1.3.  Two runs
+gave the same curve (CPU, same seed).
 """
 
 from __future__ import annotations
