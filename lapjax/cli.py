@@ -58,8 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     except (InputError, ValueError) as e:
         print(f"lapjax {args.command}: error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"lapjax {args.command}: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as e:  # training's Interrupted says how to resume
+        print(f"lapjax {args.command}: {e or 'interrupted'}", file=sys.stderr)
         return 130
 
 

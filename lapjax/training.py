@@ -622,10 +622,51 @@ def _eval_rows(ev: EvalOut, runs, env_steps: int, final: bool) -> tuple[list[lis
     return rows, stats
 
 
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C stopped training at a chunk boundary, after that chunk's checkpoint; the
+    message says how to resume."""
+
+
+class _DeferredSigint:
+    """While training: the first Ctrl-C (SIGINT) asks to stop at the next chunk boundary
+    (``flag["stop"]``); it also restores the default action, so a second Ctrl-C aborts
+    at once (the previous checkpoint stays intact).  A no-op off the main thread."""
+
+    def __enter__(self) -> dict:
+        import signal
+        import threading
+
+        self.flag = {"stop": False}
+        self.old = None
+        if threading.current_thread() is threading.main_thread():
+            self.old = signal.signal(signal.SIGINT, self._on_sigint)
+        return self.flag
+
+    def _on_sigint(self, signum, frame) -> None:
+        import signal
+        import sys
+
+        self.flag["stop"] = True
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        print("\nlapjax: Ctrl-C: stopping after the current chunk and its checkpoint "
+              "(Ctrl-C again aborts at once)", file=sys.stderr, flush=True)
+
+    def __exit__(self, *exc) -> None:
+        import signal
+
+        if self.old is not None:
+            signal.signal(signal.SIGINT, self.old)
+
+
 def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = False,
                  progress: bool = True, max_chunks: int | None = None,
                  plot: bool = True) -> dict:
     """Train every run (grid point x seed) as one vmapped program; write DIR's files.
+
+    One writer per run directory: the whole call holds ``DIR/.lock``
+    (:mod:`lapjax.runlock`); a second writer is refused with InputError naming the pid.
+    Ctrl-C stops at the next chunk boundary after its checkpoint and raises
+    :class:`Interrupted` (a ``KeyboardInterrupt``) saying how to resume.
 
     The budget is exact (:func:`budget`): ``total_steps`` env steps rounded up to whole
     steps of all ``num_envs`` envs (said on stderr when it rounds), the last chunk
@@ -635,6 +676,25 @@ def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = F
     ``max_chunks`` stops after that many chunks in this call (tests use it to simulate a
     killed process; ``resume=True`` continues).  Returns the summary dict.
     """
+    from pathlib import Path
+
+    from lapjax import runlock
+
+    out = Path(out_dir)
+    if resume:
+        read_run_record(out)  # not a run directory: refused before anything is created
+    lock = runlock.acquire(out)
+    try:
+        with _DeferredSigint() as flag:
+            return _train_locked(settings, grid, out, resume=resume, progress=progress,
+                                 max_chunks=max_chunks, plot=plot, stop=flag)
+    finally:
+        lock.release()
+
+
+def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progress: bool,
+                  max_chunks: int | None, plot: bool, stop: dict) -> dict:
+    """:func:`run_training` with DIR locked."""
     import csv
     import json
     import sys
@@ -646,7 +706,7 @@ def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = F
     from lapjax import checkpoint as ckpt
     from lapjax.presets import grid_points
 
-    out = Path(out_dir)
+    out = Path(out)
     grid = grid or {}
     runs = run_table(settings, grid_points(grid))
     record = {"settings": {k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()},
@@ -680,6 +740,10 @@ def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = F
 
     t_start = time.time()
     if resume:
+        if ckpt.latest_step(out) is None:
+            raise ckpt.CheckpointError(
+                f"--resume: {out} has no checkpoint: the run stopped before its first chunk "
+                "finished, so nothing was saved; start it again without --resume (same --out)")
         like = jax.eval_shape(prog.init, keys, hp)
         state, meta, step = ckpt.restore(out, like)
         state = jax.tree.map(jnp.asarray, state)
@@ -710,6 +774,7 @@ def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = F
     eval_every = settings["eval_every"]
     final_stats = last_stats if first_chunk >= bud.n_chunks else None
     chunks_done = 0
+    interrupted = None
     for c in range(first_chunk, bud.n_chunks):
         if max_chunks is not None and chunks_done >= max_chunks:
             break
@@ -750,8 +815,15 @@ def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = F
             if last_stats is not None:
                 post["eval"] = f"{np.mean([s['success_rate'] for s in last_stats]):.2f}"
             bar.set_postfix(post)
+        if stop["stop"] and not is_last:
+            interrupted = (f"interrupted: stopped after chunk {c + 1} of {bud.n_chunks} "
+                           f"(env step {env_steps} of {bud.env_steps}), checkpoint saved; "
+                           f"continue with: lapjax train --resume --out {out}")
+            break
     if bar is not None:
         bar.close()
+    if interrupted:
+        raise Interrupted(interrupted)
     if final_stats is None:  # stopped early (max_chunks): no summary yet
         return {}
     wall = wall_before + (time.time() - t_start)

@@ -233,3 +233,88 @@ def test_budget_not_a_multiple_of_the_chunk_is_exact(tmp_path, capsys):
     assert (out / "metrics.csv").read_bytes() == (full / "metrics.csv").read_bytes()
     assert (out / "eval.csv").read_bytes() == (full / "eval.csv").read_bytes()
     assert _strip(resumed) == _strip(summary)
+
+
+def _tree_bytes(d) -> dict:
+    return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*"))
+            if p.is_file() and p.name != ".lock"}
+
+
+def test_second_writer_is_refused_and_a_stale_lock_is_taken_over(uninterrupted, tmp_path,
+                                                                  capsys):
+    """A live process holds DIR/.lock: `lapjax train --resume` and a fresh `lapjax train`
+    on DIR exit 2 naming its pid and change no file; once it is dead (SIGKILL, no clean
+    release) the lock is stale and the next writer takes it over."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from lapjax import runlock
+    from lapjax.cli import main
+
+    full, _ = uninterrupted
+    out = tmp_path / "busy"
+    shutil.copytree(full, out)
+    before = _tree_bytes(out)
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from lapjax import runlock; "
+         "runlock.acquire(sys.argv[1]); print('locked', flush=True); time.sleep(300)", str(out)],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        capsys.readouterr()
+        for argv in (["train", "--resume", "--no-progress", "--out", str(out)],
+                     ["train", "--no-progress", "--out", str(out)]):
+            assert main(argv) == 2
+            err = capsys.readouterr().err.strip().splitlines()
+            assert len(err) == 1 and f"in use by process {holder.pid}" in err[0], err
+        assert _tree_bytes(out) == before
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait(timeout=60)
+    assert runlock.holder(out) == holder.pid  # left behind by the killed process
+    with runlock.acquire(out):
+        assert runlock.holder(out) == os.getpid()
+
+
+def test_resume_without_a_checkpoint_says_nothing_was_saved(tmp_path):
+    out = tmp_path / "early"
+    assert training.run_training(_settings(), {}, out, progress=False, max_chunks=0,
+                                 plot=False) == {}
+    with pytest.raises(checkpoint.CheckpointError, match="nothing was saved.*without --resume"):
+        training.run_training(_settings(), {}, out, resume=True, progress=False, plot=False)
+
+
+def test_sigint_stops_at_a_chunk_boundary_then_resume_is_bitwise(tmp_path):
+    """Ctrl-C (SIGINT) in `lapjax train`: the chunk in flight finishes and is saved, the
+    process says how to resume and exits 130; `--resume` finishes the run and its files
+    equal an uninterrupted run's bytes."""
+    import signal
+    import subprocess
+    import time
+
+    settings = _settings(total_steps=160 * 24, eval_every=160 * 8)
+    full = tmp_path / "full"
+    summary = training.run_training(settings, {}, full, progress=False, plot=False)
+    out = tmp_path / "stopped"
+    proc = subprocess.Popen(_cli_args(settings, out), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        if _finished_steps(out):
+            proc.send_signal(signal.SIGINT)
+            break
+        time.sleep(0.005)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err[-2000:]
+    last = err.strip().splitlines()[-1]
+    assert "Traceback" not in err and f"lapjax train --resume --out {out}" in last, err[-2000:]
+    stopped_at = checkpoint.latest_step(out)
+    assert stopped_at is not None and stopped_at < 23
+    resumed = subprocess.run(_cli_args(settings, out, "--resume"),
+                             capture_output=True, text=True, timeout=600)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    for name in ("metrics.csv", "eval.csv"):
+        assert (out / name).read_bytes() == (full / name).read_bytes()
+    assert _strip(json.loads((out / "summary.json").read_text())) == _strip(summary)
