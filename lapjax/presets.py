@@ -121,7 +121,8 @@ EFFICIENT: dict = {
     "her_ratio": 0.8,
     "layer_norm": True,
     "eval_actor": "target",
-    "updates_per_iter": 8,  # 16 envs: update-to-data ratio 1/2
+    "hidden": (128, 128),
+    "updates_per_iter": 16,  # 16 envs: update-to-data ratio 1
     "warmup_steps": 2_000,
     "buffer_size": 100_000,
     "total_steps": 100_000,

@@ -52,13 +52,18 @@ def test_smoke_curves_count_env_steps_and_updates(smoke):
         upd = [int(float(r["updates"])) for r in cur]
         assert steps == sorted(steps) and upd == sorted(upd), m
         assert all(0.0 <= float(r["success_rate"]) <= 1.0 for r in cur)
-    # the efficient preset's counts: 16 envs per vector step, 8 updates per vector step
-    # once past the warm-up (256 env steps in the smoke setting)
+    # the efficient preset's counts: num_envs env steps and updates_per_iter updates per
+    # vector step once past the warm-up (se.SMOKE's warmup_steps); the budget is exact
+    from lapjax import presets
+
+    p = presets.preset("efficient")
+    n_env, upi, warm = p["num_envs"], p["updates_per_iter"], se.SMOKE["warmup_steps"]
     eff = by[("efficient", "0")]
     for r in eff:
         n = int(r["env_steps"])
-        assert n % 16 == 0
-        assert int(r["updates"]) == 8 * (n // 16 - 256 // 16 + 1)
+        assert n % n_env == 0
+        assert int(r["updates"]) == upi * (n // n_env - warm // n_env + 1)
+    assert int(eff[-1]["env_steps"]) == 2000
 
 
 def test_rerun_reuses_finished_methods(smoke, tmp_path):

@@ -138,8 +138,9 @@ def run_lapjax(method: str, settings: dict, *, seeds: int, eval_every: int, eval
                lesion_seed: int, log=None) -> dict:
     """Train ``seeds`` vmapped seeds of a setting, evaluating every ``eval_every`` steps.
 
-    The chunk length is the evaluation interval rounded to whole vector steps; programs
-    are compiled ahead of time so ``compile_s`` and ``wall_s`` are apart.
+    The chunk length is the evaluation interval rounded to whole vector steps (the last
+    chunk shorter: the budget is exact, :func:`lapjax.training.budget`); programs are
+    compiled ahead of time so ``compile_s`` and ``wall_s`` are apart.
     """
     import jax
     import jax.numpy as jnp
@@ -158,10 +159,12 @@ def run_lapjax(method: str, settings: dict, *, seeds: int, eval_every: int, eval
     ekeys = eval_keys(lesion_seed, eval_n)
     ep_len = int(s["episode_length"])
 
+    bud = training.budget(s)  # exact: total_steps rounded up to whole vector steps
     t0 = time.perf_counter()
     init_c = prog.init.lower(keys, hp).compile()
     state = init_c(keys, hp)
-    chunk_c = prog.chunk.lower(state, hp, jnp.int32(0)).compile()
+    chunks = {it: training.chunk_program(s, it).lower(state, hp, jnp.int32(0)).compile()
+              for it in {bud.chunk_iters, bud.last_iters}}
     actor = training.policy_params(state, s)
     eval_c = prog.evaluate.lower(actor, hp, ekeys, ep_len).compile()
     compile_s = time.perf_counter() - t0
@@ -172,10 +175,9 @@ def run_lapjax(method: str, settings: dict, *, seeds: int, eval_every: int, eval
     episodes: list[list] = []
     counts = [0] * len(runs)
     wall = 0.0
-    n_chunks = math.ceil(s["total_steps"] / cfg.steps_per_chunk)
-    for c in range(n_chunks):
+    for c in range(bud.n_chunks):
         t1 = time.perf_counter()
-        state, out = chunk_c(state, hp, jnp.int32(c * cfg.chunk_iters))
+        state, out = chunks[bud.iters_of(c)](state, hp, jnp.int32(c * cfg.chunk_iters))
         out = jax.device_get(out)
         training._check_finite(out, runs, c * cfg.chunk_iters, n_env)
         ev = jax.device_get(eval_c(training.policy_params(state, s), hp, ekeys))
