@@ -32,6 +32,25 @@ class CheckpointError(InputError):
     """A checkpoint is missing, corrupt, or does not match the run's settings."""
 
 
+def _quiet_async_teardown() -> None:
+    """After a failed read, tensorstore/orbax may leave asyncio tasks whose callbacks fire
+    once their event loop is closed, printing "Event loop is closed" tracebacks (via the
+    ``asyncio`` logger or as unraisable exceptions) after the one-line error.  The error
+    already says what is wrong, so drop exactly those; anything else still prints."""
+    import logging
+    import sys
+
+    logging.getLogger("asyncio").setLevel(logging.CRITICAL)
+    previous = sys.unraisablehook
+
+    def hook(u):
+        if isinstance(u.exc_value, RuntimeError) and "Event loop is closed" in str(u.exc_value):
+            return
+        previous(u)
+
+    sys.unraisablehook = hook
+
+
 def _manager(run_dir: Path, keep: int = 2) -> ocp.CheckpointManager:
     opts = ocp.CheckpointManagerOptions(max_to_keep=keep, enable_async_checkpointing=False,
                                         create=True)
@@ -82,6 +101,7 @@ def restore(run_dir: Path, like: Any, step: int | None = None) -> tuple[Any, dic
         except CheckpointError:
             raise
         except Exception as e:  # orbax/tensorstore raise many types on bad data
+            _quiet_async_teardown()
             raise CheckpointError(
                 f"checkpoint {run_dir}/checkpoints/{step} is corrupt, unreadable or does not "
                 f"match this run's settings "

@@ -318,3 +318,21 @@ def test_sigint_stops_at_a_chunk_boundary_then_resume_is_bitwise(tmp_path):
     for name in ("metrics.csv", "eval.csv"):
         assert (out / name).read_bytes() == (full / name).read_bytes()
     assert _strip(json.loads((out / "summary.json").read_text())) == _strip(summary)
+
+
+def test_corrupt_checkpoint_cli_prints_one_line(uninterrupted, tmp_path):
+    """`lapjax evaluate` on a truncated checkpoint file: exit 2, one line on stderr (no
+    asyncio 'Event loop is closed' tracebacks after it), in a fresh process."""
+    import subprocess
+    import sys
+
+    full, _ = uninterrupted
+    out = tmp_path / "trunc"
+    shutil.copytree(full, out)
+    data = sorted((out / "checkpoints" / "2" / "state" / "d").iterdir())
+    with open(data[0], "r+b") as fh:
+        fh.truncate(10)
+    p = subprocess.run([sys.executable, "-m", "lapjax", "evaluate", "--run", str(out), "--n", "16"],
+                       capture_output=True, text=True, timeout=600)
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and len(lines) == 1 and "corrupt" in lines[0], p.stderr[-3000:]
