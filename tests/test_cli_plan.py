@@ -85,3 +85,12 @@ def test_bench_planner_json():
     d = json.loads(r.stdout.strip().splitlines()[-1])
     assert [row["batch"] for row in d["rows"]] == [1, 1, 64]
     assert all(row["plans_per_s"] > 0 for row in d["rows"])
+
+
+def test_report_signs_a_negative_centre(capsys):
+    from lapjax.cli import main
+
+    assert main(["plan", "--lesion", "-0.04", "-0.03", "0.03", "--base", "0.25", "0.1"]) == 0
+    out = capsys.readouterr().out
+    ellipse = next(line for line in out.splitlines() if line.startswith("projection ellipse"))
+    assert "--" not in out and "(x+0.0148)" in ellipse and "(y+0.0103)" in ellipse

@@ -86,4 +86,8 @@ def test_cli_train_sweep_then_evaluate(tmp_path, capsys):
     assert main(["evaluate", "--run", str(out), "--n", "16", "--lesion-seed", "3", "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["n"] == 16 and len(res["runs"]) == 2
+    assert main(["evaluate", "--run", str(out), "--n", "16"]) == 0
+    table = capsys.readouterr().out.splitlines()[1:]  # header, 2 runs, mean: one column grid
+    assert len(table) == 4 and table[-1].lstrip().startswith("mean")
+    assert len({len(line) for line in table}) == 1
     assert main(["train", "--sweep", str(sweep), "--no-progress", "--out", str(out)]) == 2

@@ -52,8 +52,8 @@ def run(args) -> int:
     cols = ["success_rate", "median_steps_to_target", "p90_steps_to_target",
             "median_min_steps", "median_ratio_to_min", "mean_total_reward"]
     print(f"{res['n']} lesions, lesion seed {res['lesion_seed']}")
-    print("run seed " + " ".join(f"{c:>22}" for c in cols))
+    print(f"{'run':>4} {'seed':>4} " + " ".join(f"{c:>22}" for c in cols))
     for p in res["runs"] + [{"run": "mean", "seed": "", **res["mean"]}]:
         vals = " ".join(f"{p.get(c, math.nan):>22.3f}" for c in cols)
-        print(f"{p['run']!s:>3} {p['seed']!s:>4} {vals}")
+        print(f"{p['run']!s:>4} {p['seed']!s:>4} {vals}")
     return 0

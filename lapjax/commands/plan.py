@@ -115,15 +115,20 @@ def plan_to_dict(res, params) -> dict:
     }
 
 
+def _centred(name: str, c: float) -> str:
+    """``(x-0.0130)`` or, for a negative centre, ``(x+0.0203)`` (never ``x--``)."""
+    return f"({name}-{c:.4f})" if c >= 0 else f"({name}+{-c:.4f})"
+
+
 def report(d: dict) -> str:
     v = lambda xs: "(" + ", ".join(f"{x:.4f}" for x in xs) + ")"  # noqa: E731
     e, br = d["ellipse"], d["base_range"]
     lines = [
         f"pneumoperitoneum   c_p = {d['c_p']:.4f} m",
-        f"projection ellipse (x-{e['x_c']:.4f})²/{e['a_c']:.4f}² + (y-{e['y_c']:.4f})²/{e['b_c']:.4f}² = 1"
+        f"projection ellipse {_centred('x', e['x_c'])}²/{e['a_c']:.4f}² + {_centred('y', e['y_c'])}²/{e['b_c']:.4f}² = 1"
         f"   (m5, m6 residuals {d['fit_residuals'][0]:+.2e}, {d['fit_residuals'][1]:+.2e})",
         f"crank              l_max = {d['l_max']:.4f} m",
-        f"base range         (x-{br['x_c']:.4f})²/{br['a']:.4f}² + (y-{br['y_c']:.4f})²/{br['b']:.4f}² <= 1, x > {br['x_min']:.4f}",
+        f"base range         {_centred('x', br['x_c'])}²/{br['a']:.4f}² + {_centred('y', br['y_c'])}²/{br['b']:.4f}² <= 1, x > {br['x_min']:.4f}",
         f"base               {v(d['base'])} m",
         f"lesion             {v(d['lesion'])} m",
         f"incision           {v(d['incision'])} m   (azimuth {math.degrees(d['theta']):.1f}°, {d['n_admissible']} admissible samples)",
