@@ -364,8 +364,10 @@ def _check_lesion_box(s: dict) -> None:
     a, b, h, v = (float(getattr(p, k)) for k in ("a_p", "b_p", "h", "gas_volume"))
     c = float(solve_c_p(a, b, h, v))
     vec = lambda x: (float(x),) * 3 if not isinstance(x, tuple) else tuple(map(float, x))  # noqa: E731
-    for lo_v in _each(s.get("env.lesion_low", _env_default("lesion_low"))):
-        for hi_v in _each(s.get("env.lesion_high", _env_default("lesion_high"))):
+    lows = _each(s["env.lesion_low"]) if "env.lesion_low" in s else [_env_default("lesion_low")]
+    highs = _each(s["env.lesion_high"]) if "env.lesion_high" in s else [_env_default("lesion_high")]
+    for lo_v in lows:  # a default is one (x, y, z) tuple, a set value one number or a grid
+        for hi_v in highs:
             lo, hi = vec(lo_v), vec(hi_v)
             name = "env.lesion_low" if "env.lesion_low" in s else "env.lesion_high"
             shown = f"{name}: got {lo_v if name.endswith('low') else hi_v:g}"

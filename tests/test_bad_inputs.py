@@ -53,7 +53,8 @@ CASES = [
     (["train", "--set", "env.max_step=-1", "--out", "{tmp}/r"], "env.max_step: got -1"),
     (["train", "--set", "env.tol_tip=0", "--out", "{tmp}/r"], "env.tol_tip: got 0"),
     (["train", "--set", "env.lesion_low=5.0", "--out", "{tmp}/r"], "env.lesion_low"),
-    (["train", "--set", "env.lesion_high=0.5", "--out", "{tmp}/r"], "env.lesion_high"),
+    (["train", "--set", "env.lesion_high=0.5", "--out", "{tmp}/r"],
+     "env.lesion_high: got 0.5, allowed a box inside the abdomen"),
     (["train", "--set", "env.init_low=4", "--out", "{tmp}/r"], "env.init_low: got 4"),
     (["train", "--set", "env.shaping_gamma=2", "--out", "{tmp}/r"], "env.shaping_gamma: got 2"),
     (["train", "--set", "env.lesion_low=(0,0,0)", "--out", "{tmp}/r"], "env.lesion_low: got (0, 0, 0)"),
@@ -156,3 +157,13 @@ def test_bad_input_in_a_fresh_process_has_no_traceback(tmp_path):
         lines = p.stderr.strip().splitlines()
         assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
         assert len(lines) == 1 and needle in lines[0] and p.stdout == "", p.stderr
+
+
+def test_good_env_values_are_accepted():
+    """The range rules do not refuse sensible settings (the defaults' neighbours)."""
+    from lapjax import presets
+
+    for good in ({"env.lesion_high": 0.07}, {"env.lesion_low": 0.0}, {"env.hold_steps": 50},
+                 {"env.max_step": 0.1}, {"seed_offset": 2**32 - 1, "seeds": 1},
+                 {"batch_size": 500, "buffer_size": 500}, {"env.init_low": -1.0}):
+        presets.apply_overrides(presets.preset("fast"), good)
