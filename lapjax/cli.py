@@ -23,6 +23,7 @@ _COMMANDS: dict[str, tuple[str, str]] = {
     "render": ("render", "draw an episode of a policy as a GIF"),
     "bench": ("bench", "side-by-side benchmarks: planner | env | learner"),
     "demo": ("demo", "the README's main job: small training run, plan, success rate, plot"),
+    "info": ("info", "versions, backend, devices, processes and XLA flags in force"),
 }
 
 

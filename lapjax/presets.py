@@ -19,6 +19,19 @@ fast --set seed_offset=K``: seeds 0 / 1 / 2 / 3 reach 95.8 / 97.6 / 95.6 / 96.9 
 env steps (91.7 / 93.4 / 91.4 / 90.6 % at 400k) in 8.0-8.3 minutes wall each, compile
 and both evaluations included.  The 128x128 network of the first version reached 94.1 % (seed 0)
 in 3.5 minutes; width, not more steps, was what helped (128x128 at 1.6M: 93.1 %).
+
+``efficient`` is lapjax's sample-efficient setting: ``fast``'s TD3 with hindsight goal
+relabeling (``replay = "her"``, ``her_ratio`` 0.8, :mod:`lapjax.agents.her`), LayerNorm
+critics, an update-to-data ratio of 1 (16 updates per vector step of 16 envs), a
+128x128 network, the Polyak-averaged actor evaluated (``eval_actor = "target"``) and a
+100k-env-step budget, warm-up (2,000 steps) included.  Its target is >= 95 % evaluation
+success within 100k env steps; ``lapjax bench sample-efficiency`` measures it against
+its ablations, ``fast``, the paper's DDPG and brax's SAC/PPO (README "Results").
+Exploratory single runs that chose it (seed 0 unless noted, eval on 1000 lesions, 100k
+env steps): 256x256 at update-to-data 1/2 without LayerNorm 89.8 %, with LayerNorm and
+the target actor 91.1 %, plus lr decay to 0.1 and noise decay to 0.3 82.2 %; at 70k env
+steps 128x128 at ratio 1 reached 90.4 / 85.6 % (seeds 0 / 1, target-policy noise 0.2)
+and 86.1 / 85.7 % with target-policy noise 0.1.
 """
 
 from __future__ import annotations

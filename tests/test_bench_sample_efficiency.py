@@ -2,6 +2,7 @@
 
 import json
 import math
+import os
 import subprocess
 import sys
 
@@ -15,9 +16,14 @@ def smoke(tmp_path_factory):
     out = tmp_path_factory.mktemp("se")
     cmd = [sys.executable, "-m", "lapjax.cli", "bench", "sample-efficiency", "--smoke",
            "--seeds", "2", "--out", str(out), "--json"]
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=1500)
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=1500, env=_FAST_COMPILE)
     assert res.returncode == 0, res.stderr[-3000:]
     return out, json.loads(res.stdout), res
+
+
+# the smoke run checks that every method runs end to end, not its speed: XLA's
+# optimisation passes are switched off so its nine programs compile in a fraction of the time
+_FAST_COMPILE = {**os.environ, "JAX_DISABLE_MOST_OPTIMIZATIONS": "1"}
 
 
 def test_smoke_json_has_every_method(smoke):
@@ -33,7 +39,7 @@ def test_smoke_json_has_every_method(smoke):
         assert 0.0 <= m["final_success_rate"]["median"] <= 1.0
         assert m["budget_env_steps"] >= 1000 and m["final_updates"] > 0
     assert "descriptor two (paper20)" in rep["paper_reported"]
-    assert rep["device"]["platform"] == "cpu"
+    assert rep["device"]["backend"] == "cpu" and rep["device"]["count"] >= 1
     for f in ("curves.csv", "episodes.csv", "results.json", "efficiency.png", "paper_figure.png"):
         assert (out / f).stat().st_size > 0
 
@@ -70,7 +76,7 @@ def test_rerun_reuses_finished_methods(smoke, tmp_path):
     out, rep, _ = smoke
     cmd = [sys.executable, "-m", "lapjax.cli", "bench", "sample-efficiency", "--smoke",
            "--seeds", "2", "--out", str(out), "--methods", "efficient,paper-d1", "--no-plot"]
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=_FAST_COMPILE)
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stderr.count("finished earlier with the same protocol") == 2
     assert "efficient" in res.stdout and "paper (read off Figs.)" in res.stdout

@@ -319,8 +319,6 @@ def table(rows: list[dict]) -> str:
 
 
 def write_tables(out: Path, results: list[dict]) -> None:
-    import numpy as np  # noqa: F401
-
     with open(out / "curves.csv", "w", newline="") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(CURVE_FIELDS)
@@ -426,7 +424,6 @@ def _parse(args) -> tuple[list[str], dict]:
 
 
 def run(args) -> int:
-    import jax
 
     methods, budgets = _parse(args)
     if args.smoke:
@@ -475,9 +472,9 @@ def run(args) -> int:
         results.append(res)
 
     rows = [summarize_method(r) for r in results]
-    device = jax.devices()[0]
-    report = {"device": {"platform": device.platform, "kind": device.device_kind,
-                         "count": jax.device_count()},
+    from lapjax.commands.info import device_record
+
+    report = {"device": device_record(),
               "protocol": {"seeds": args.seeds, "eval_every": args.eval_every,
                            "eval_n": args.eval_n, "lesion_seed": args.lesion_seed,
                            "task": "5 mm / 0.05 rad per step / 600 steps, random lesions",
