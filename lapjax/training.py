@@ -850,7 +850,9 @@ def _write_summary(out, runs, stats, state, wall: float) -> dict:
             isinstance(per[0][k], (int, float))]
     mean = {k: float(np.nanmean([p[k] for p in per])) if not all(
         isinstance(p[k], float) and math.isnan(p[k]) for p in per) else math.nan for k in keys}
-    summary = {"mean": mean, "runs": per, "n_runs": len(per),
+    from lapjax.commands.info import device_record
+
+    summary = {"mean": mean, "runs": per, "n_runs": len(per), "device": device_record(),
                "note": "wall_s is the wall time of the whole vmapped program (all runs together)"}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary

@@ -80,6 +80,7 @@ def test_cli_train_sweep_then_evaluate(tmp_path, capsys):
     assert {"seed", "env_steps", "episode", "total_reward", "steps_to_target", "success"} <= set(header)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["n_runs"] == 2 and [r["actor_lr"] for r in summary["runs"]] == [1e-4, 1e-3]
+    assert summary["device"]["backend"] == "cpu" and summary["device"]["count"] >= 1
     for k in ("success_rate", "median_steps_to_target", "env_steps", "updates", "wall_s"):
         assert k in summary["mean"] and k in summary["runs"][0]
     capsys.readouterr()
