@@ -286,6 +286,11 @@ def _fmt_steps(x: float) -> str:
     return f"{x / 1000:.0f}k" if x >= 1000 else f"{x:.0f}"
 
 
+def _num(x: float, spec: str) -> str:
+    """A median over seeds; "-" where a seed had no successful episode to measure."""
+    return "-" if x is None or math.isnan(x) else format(x, spec)
+
+
 def table(rows: list[dict]) -> str:
     """The benchmark table (text)."""
     head = (f"{'method':<24} {'params':>8} {'to 90% med':>11} {'to 95% med [95% CI]':>24} "
@@ -303,8 +308,9 @@ def table(rows: list[dict]) -> str:
             f"{_fmt_steps(r['updates_to_95']['median']):>10} "
             f"{('n.r.' if math.isinf(wall) else f'{wall:.0f} s'):>11} {r['compile_s']:>6.1f} s "
             f"{r['final_success_rate']['median']:>6.3f} "
-            f"{r['final_median_steps_to_target']['median']:>6.0f}/{r['final_p90_steps_to_target']['median']:<6.0f} "
-            f"{r['final_median_ratio_to_min']['median']:>7.2f}")
+            f"{_num(r['final_median_steps_to_target']['median'], '.0f'):>6}/"
+            f"{_num(r['final_p90_steps_to_target']['median'], '.0f'):<6} "
+            f"{_num(r['final_median_ratio_to_min']['median'], '.2f'):>7}")
     p = PAPER_REPORTED["descriptor two (paper20)"]
     lines.append(f"{'paper (read off Figs.)':<24} descriptor two converges after ~{p['episodes_to_converge']} "
                  f"episodes (<= {p['max_env_steps_to_converge'] // 1000}k env steps), total reward "
@@ -348,10 +354,10 @@ def plot(out: Path, results: list[dict]) -> None:
         n = min(len(c) for c in cur)
         x = np.array([p["env_steps"] for p in cur[0][:n]])
         y = np.array([[p["success_rate"] for p in c[:n]] for c in cur])
-        line, = ax.plot(x, np.median(y, 0), label=f"{res['method']} ({len(cur)} seeds)")
+        line, = ax.plot(x, np.median(y, 0), marker="o", ms=3,
+                        label=f"{res['method']} ({len(cur)} seeds)")
         ax.fill_between(x, y.min(0), y.max(0), color=line.get_color(), alpha=0.15)
     ax.axhline(0.95, color="k", lw=0.8, ls="--")
-    ax.set_xscale("log")
     ax.set_xlabel("env steps (summed over parallel envs, warm-up included)")
     ax.set_ylabel("evaluation success (deterministic policy)")
     ax.set_title("success vs env steps: median over seeds, band = min..max")
