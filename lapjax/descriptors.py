@@ -42,7 +42,7 @@
   which side of the completion tolerance each distance is on, resolved to a fraction of
   a millimetre. Learned ``fine`` policies were seen to stall with one distance just
   over 5 mm; these inputs make that edge sharp for the critic. The tolerance in the
-  features is the DESIGN default (5 mm), not ``EnvParams.tol_*``. Measured (TD3
+  features is the task default (5 mm, docs/MODEL.md §6), not ``EnvParams.tol_*``. Measured (TD3
   128x128 of the first ``fast`` preset, seed 0, 800k env steps): 93.2 % evaluation
   success against 94.1 % with ``fine``, so the preset keeps ``fine``.
 

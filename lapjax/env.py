@@ -106,7 +106,7 @@ class EnvParams:
         step_cost=0.0,
         action_cost=0.0,
     ) -> "EnvParams":
-        """DESIGN defaults (5 mm, 0.05 rad/step, joints in [-pi, pi]^3, paper patient)."""
+        """Task defaults (docs/MODEL.md §6: 5 mm, 0.05 rad/step, joints in [-pi, pi]^3, paper patient)."""
         f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
         return cls(
             planner=PlannerParams.paper() if planner is None else planner,

@@ -1,4 +1,4 @@
-"""Preoperative planner of the laparoscope arm (paper §3.3–3.6, shared/DESIGN.md §1–5).
+"""Preoperative planner of the laparoscope arm (paper §3.3–3.6, docs/MODEL.md §1–5).
 
 Given a patient (pneumoperitoneum ellipsoid), a lesion ``P_l`` with its target-plane
 normal **a**, the remote-centre inclination α, the 3-R positioning mechanism's links
@@ -124,7 +124,7 @@ class PlannerParams:
 
     @classmethod
     def paper(cls) -> "PlannerParams":
-        """The paper's worked example (DESIGN.md §5), converted to metres."""
+        """The paper's worked example (docs/MODEL.md §5), converted to metres."""
         return cls.create()
 
     @classmethod

@@ -7,10 +7,10 @@ A *setting* is one flat ``dict`` of ``key -> value``.  Keys are of three kinds:
 * **numeric** (:data:`NUMERIC`): hyperparameters that become array leaves of
   :class:`lapjax.training.HParams`; a sweep grid over them is a vmapped axis.
 * ``env.<field>``: a numeric field of :class:`lapjax.env.EnvParams` (reward weights:
-  ``env.success_bonus``, ``env.distance_weight``, ...).  The DESIGN defaults
+  ``env.success_bonus``, ``env.distance_weight``, ...).  The task defaults
   (tolerances, joint step, initial joints) stay as they are in both presets.
 
-``paper`` is DESIGN.md section 7 verbatim (budget: 2000 episodes x 600 steps is taken
+``paper`` is the paper's DDPG verbatim (docs/MODEL.md §7) (budget: 2000 episodes x 600 steps is taken
 as its upper bound, 1.2M env steps per seed, since episodes end early on success);
 ``fast`` is lapjax's tuned setting (TD3, 256x256, 16 envs, Gaussian noise, the ``fine``
 descriptor, 800k env steps).  Target: >= 95% evaluation success within 10 CPU minutes.

@@ -9,7 +9,7 @@ from lapjax.env import LaparoscopeEnv, task_from_points
 
 
 def test_ik_baseline_completes_1000_random_episodes_under_default_limits():
-    env = LaparoscopeEnv()  # DESIGN defaults: 5 mm, 0.05 rad/step, 600 steps, q0 in [-pi, pi]^3
+    env = LaparoscopeEnv()  # task defaults (docs/MODEL.md §6): 5 mm, 0.05 rad/step, 600 steps, q0 in [-pi, pi]^3
     st = evaluate_ik(env, env.params, jax.random.PRNGKey(2026), 1000)
     feasible = np.asarray(st.feasible)
     assert feasible.all()

@@ -249,7 +249,7 @@ def test_batchnorm_modes_in_update():
 
 
 def test_inject_hyperparams_adam_matches_plain_adam():
-    """PITFALLS: optax inject_hyperparams has had numerical differences with Adam."""
+    """Known trap: optax inject_hyperparams has had numerical differences with Adam."""
     key = jax.random.PRNGKey(0)
     p0 = {"w": jax.random.normal(key, (5, 3))}
     target = jnp.arange(15.0).reshape(5, 3) / 7

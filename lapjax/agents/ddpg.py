@@ -13,7 +13,7 @@ TD3 (Fujimoto et al. 2018) as a switch (``NetworkSpec.td3``): twin critics and t
 minimum of the twin targets, target-policy smoothing (clipped Gaussian noise on
 mu'(s')), and a delayed actor/target update every ``policy_delay`` critic updates.
 
-Network options follow the paper (DESIGN.md section 7):
+Network options follow the paper (docs/MODEL.md §7):
 
 * hidden layers ``hidden`` (paper: 900, 900, 60), ReLU; actor output tanh;
 * the action enters Q at hidden layer ``action_layer`` (0-based; paper: 2 = the 3rd);

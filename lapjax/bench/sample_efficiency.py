@@ -29,7 +29,7 @@ Methods (``--methods``, comma-separated; default all):
   ``efficient-no-layernorm``, ``efficient-utd-1/16`` (fast's ratio) each change one
   thing;
 * ``fast`` -- the ``fast`` preset (its own 800k budget unless ``--budget-of``);
-* ``paper-d2`` / ``paper-d1`` -- the paper's DDPG (DESIGN section 7) with descriptor two
+* ``paper-d2`` / ``paper-d1`` -- the paper's DDPG (docs/MODEL.md §7) with descriptor two
   (``paper20``) / one (``joints``), for ``--budget`` env steps per seed (the paper's
   2000 episodes are up to 1.2M: a GPU job);
 * ``sac`` / ``ppo`` -- brax's own trainers on the same env, with lesions redrawn at every

@@ -1,4 +1,4 @@
-"""``lapjax demo``: the README's main job, on a small budget (about 5 minutes on 2 CPU cores).
+"""``lapjax demo``: the README's main job, on a small budget (400k env steps of the fast preset; measured 4 min 46 s on 2 CPU cores).
 
 Plans the paper's example lesion (incision, base, entry angle), trains the ``fast``
 preset for ``--total-steps`` env steps, prints the evaluation success rate and
@@ -14,7 +14,7 @@ from pathlib import Path
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="runs/demo", help="run directory (default runs/demo)")
     p.add_argument("--total-steps", type=int, default=400_000,
-                   help="training env steps (default 400000, about 4.5 minutes on 2 CPU cores)")
+                   help="training env steps (default 400000; measured 4 min 46 s on 2 CPU cores)")
     p.add_argument("--eval-n", type=int, default=1000, help="evaluation lesions")
     p.add_argument("--no-progress", action="store_true")
 
