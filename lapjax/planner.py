@@ -530,3 +530,27 @@ def validate(params: PlannerParams, lesion=None) -> None:
             raise InputError(
                 f"verification plane z5: got {float(g['z5']):g} m, allowed between the lesion's "
                 f"z = {les[2]:g} m and the top of the abdomen c_p = {c_p:.4f} m")
+
+
+def plan_many(params: PlannerParams, lesions, *, chunk: int = 4096, n_azimuth: int = 720,
+              curve: str = "exact") -> Plan:
+    """:func:`plan` of a batch of lesions ``(N, 3)`` at the best per-lesion rate.
+
+    ``vmap(plan)`` over N lesions materialises ``(N, n_azimuth)`` intermediates; past a
+    few thousand lesions they outgrow the caches and the per-lesion rate falls
+    (``lapjax bench planner`` shows it).  This plans ``chunk`` lesions at a time under
+    ``vmap`` and loops over the chunks with ``lax.map`` (the last chunk padded with a
+    copy of the first lesion and the padding dropped), so the working set stays the
+    size of one chunk.  Same results as ``vmap(plan)`` (it is the same function per
+    lesion); jittable.
+    """
+    lesions = jnp.asarray(lesions, jnp.float32)
+    n = lesions.shape[0]
+    if n <= chunk:
+        return jax.vmap(lambda l: plan(params, l, n_azimuth=n_azimuth, curve=curve))(lesions)
+    k = -(-n // chunk)
+    pad = k * chunk - n
+    padded = jnp.concatenate([lesions, jnp.broadcast_to(lesions[:1], (pad, 3))]) if pad else lesions
+    one = jax.vmap(lambda l: plan(params, l, n_azimuth=n_azimuth, curve=curve))
+    out = jax.lax.map(one, padded.reshape(k, chunk, 3))
+    return jax.tree.map(lambda x: x.reshape((k * chunk,) + x.shape[2:])[:n], out)

@@ -326,3 +326,16 @@ def test_viewing_distance_bounds_the_depth_from_below():
     out = jax.jit(jax.vmap(plan, in_axes=(None, 0)))(PlannerParams.paper(), lesions)
     d = np.asarray(out.depth)[np.asarray(out.feasible)]
     assert d.min() >= 0.075 - 1e-6 and d.max() <= 0.32 + 1e-6
+
+
+def test_plan_many_equals_vmap_plan_for_ragged_chunks():
+    from lapjax.planner import plan_many
+
+    params = PlannerParams.paper()
+    les = jax.random.uniform(jax.random.PRNGKey(5), (23, 3), minval=jnp.array([-0.08, -0.08, 0.0]),
+                             maxval=jnp.array([0.08, 0.08, 0.08]))
+    ref = jax.jit(jax.vmap(plan, in_axes=(None, 0)))(params, les)
+    got = jax.jit(lambda p, l: plan_many(p, l, chunk=7))(params, les)
+    for a, b in zip(jax.tree.leaves(ref), jax.tree.leaves(got)):
+        assert a.shape == b.shape
+        np.testing.assert_allclose(np.asarray(a, np.float64), np.asarray(b, np.float64), atol=1e-6)

@@ -1,5 +1,7 @@
 """``lapjax bench planner``: plans/s of the jitted, vmapped planner vs the float64
-NumPy/SciPy per-lesion reference (:mod:`lapjax.reference`), measured in the same run."""
+NumPy/SciPy per-lesion reference (:mod:`lapjax.reference`), measured in the same run;
+``vmap(plan)`` over the whole batch and :func:`lapjax.planner.plan_many` (chunks of
+4096 lesions under ``lax.map``) side by side at every size."""
 
 from __future__ import annotations
 
@@ -33,11 +35,12 @@ def sample_lesions(key, n: int, params):
 def run_bench(sizes, ref_lesions: int, repeats: int, seed: int) -> dict:
     import jax
 
-    from lapjax.planner import PlannerParams, plan
+    from lapjax.planner import PlannerParams, plan, plan_many
     from lapjax.reference import plan_ref
 
     params = PlannerParams.paper()
-    f = jax.jit(jax.vmap(plan, in_axes=(None, 0)))
+    impls = {"jax jit(vmap(plan)) float32": jax.jit(jax.vmap(plan, in_axes=(None, 0))),
+             "jax jit(plan_many) float32": jax.jit(plan_many)}
     rows = []
     key = jax.random.PRNGKey(seed)
     ref_les = np.asarray(sample_lesions(key, ref_lesions, params), np.float64)
@@ -47,18 +50,20 @@ def run_bench(sizes, ref_lesions: int, repeats: int, seed: int) -> dict:
     ref_s = time.perf_counter() - t0
     ref_rate = ref_lesions / ref_s
     rows.append({"impl": "numpy/scipy float64 (per lesion)", "batch": 1, "plans_per_s": ref_rate, "compile_s": 0.0, "speedup": 1.0})
-    for n in sizes:
-        les = sample_lesions(key, n, params)
-        t0 = time.perf_counter()
-        jax.block_until_ready(f(params, les))
-        compile_s = time.perf_counter() - t0
-        best = float("inf")
-        for _ in range(repeats):
+    for name, f in impls.items():
+        for n in sizes:
+            les = sample_lesions(key, n, params)
             t0 = time.perf_counter()
             jax.block_until_ready(f(params, les))
-            best = min(best, time.perf_counter() - t0)
-        rate = n / best
-        rows.append({"impl": "jax jit(vmap(plan)) float32", "batch": n, "plans_per_s": rate, "compile_s": compile_s, "speedup": rate / ref_rate})
+            compile_s = time.perf_counter() - t0
+            best = float("inf")
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                jax.block_until_ready(f(params, les))
+                best = min(best, time.perf_counter() - t0)
+            rate = n / best
+            rows.append({"impl": name, "batch": n, "plans_per_s": rate, "compile_s": compile_s,
+                         "speedup": rate / ref_rate})
     return {"device": str(jax.devices()[0]), "backend": jax.default_backend(), "rows": rows}
 
 
