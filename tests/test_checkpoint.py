@@ -242,8 +242,9 @@ def _tree_bytes(d) -> dict:
 
 def test_second_writer_is_refused_and_a_stale_lock_is_taken_over(uninterrupted, tmp_path,
                                                                   capsys):
-    """A live process holds DIR/.lock: `lapjax train --resume` and a fresh `lapjax train`
-    on DIR exit 2 naming its pid and change no file; once it is dead (SIGKILL, no clean
+    """A live process holds DIR/.lock: `lapjax train --resume`, a fresh `lapjax train` and
+    `lapjax demo` (which would start DIR afresh) on DIR exit 2 naming its pid and change
+    no file; once it is dead (SIGKILL, no clean
     release) the lock is stale and the next writer takes it over."""
     import os
     import signal
@@ -265,7 +266,8 @@ def test_second_writer_is_refused_and_a_stale_lock_is_taken_over(uninterrupted, 
         assert holder.stdout.readline().strip() == "locked"
         capsys.readouterr()
         for argv in (["train", "--resume", "--no-progress", "--out", str(out)],
-                     ["train", "--no-progress", "--out", str(out)]):
+                     ["train", "--no-progress", "--out", str(out)],
+                     ["demo", "--no-progress", "--out", str(out)]):
             assert main(argv) == 2
             err = capsys.readouterr().err.strip().splitlines()
             assert len(err) == 1 and f"in use by process {holder.pid}" in err[0], err

@@ -38,10 +38,15 @@ def run(args) -> int:
         "chunk_steps": min(presets.FAST["chunk_steps"], args.total_steps),
         "eval_every": args.total_steps})
     out = Path(args.out)
-    if (out / "checkpoints").exists():
+    if (out / "checkpoints").exists():  # a previous demo: start afresh, unless in use
         import shutil
 
-        shutil.rmtree(out)
+        from lapjax import runlock
+
+        with runlock.acquire(out):  # refuses a directory another process is writing
+            for child in out.iterdir():
+                if child.name != runlock.LOCK_NAME:
+                    shutil.rmtree(child) if child.is_dir() else child.unlink()
     print(f"Training the fast preset for {args.total_steps} env steps -> {out}")
     summary = training.run_training(settings, {}, out, progress=not args.no_progress)
     m = summary["mean"]
