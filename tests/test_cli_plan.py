@@ -83,7 +83,9 @@ def test_bench_planner_json():
     r = lapjax("bench", "planner", "--sizes", "1", "64", "--ref-lesions", "2", "--repeats", "1", "--json")
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout.strip().splitlines()[-1])
-    assert [row["batch"] for row in d["rows"]] == [1, 1, 64]
+    assert [row["batch"] for row in d["rows"]] == [1, 1, 64, 1, 64]
+    assert [row["impl"] for row in d["rows"][1:]] == ["jax jit(vmap(plan)) float32"] * 2 + [
+        "jax jit(plan_many) float32"] * 2
     assert all(row["plans_per_s"] > 0 for row in d["rows"])
 
 
