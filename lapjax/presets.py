@@ -27,6 +27,10 @@ critics, an update-to-data ratio of 1 (16 updates per vector step of 16 envs), a
 100k-env-step budget, warm-up (2,000 steps) included.  Its target is >= 95 % evaluation
 success within 100k env steps; ``lapjax bench sample-efficiency`` measures it against
 its ablations, ``fast``, the paper's DDPG and brax's SAC/PPO (README "Results").
+Measured there (5 seeds, 100k env steps): 88.4 % median final success (84.0-89.0 %),
+median steps to target 1.06x the IK minimum -- the 95 % target is not reached; without
+relabeling 86.7 % (1.10x), at fast's update ratio 1/16 13.3 %; ``fast`` itself 70.0 %,
+brax's SAC 45.8 %, PPO 40.6 % at the same budget.
 Exploratory single runs that chose it (seed 0 unless noted, eval on 1000 lesions, 100k
 env steps): 256x256 at update-to-data 1/2 without LayerNorm 89.8 %, with LayerNorm and
 the target actor 91.1 %, plus lr decay to 0.1 and noise decay to 0.3 82.2 %; at 70k env
