@@ -298,19 +298,18 @@ def make_train(config: TrainConfig, env) -> Trainer:
         done = nxt.done > 0.5
         truncated = nxt.info["truncation"] > 0.5
         terminal = jnp.logical_and(done, jnp.logical_not(truncated))
-        transition = Transition(
-            obs=obs,
-            action=action,
-            reward=nxt.reward.astype(jnp.float32),
-            next_obs=nxt.obs,
-            discount_mask=1.0 - terminal.astype(jnp.float32),
-        )
-        if use_her:
+        if use_her:  # the env recomputes obs/reward at sampling time (lapjax.agents.her)
             rows = her.HERRow(mech=ts.env_state.pipeline_state, action=action)
             achieved = jax.vmap(env.achieved_goal)(nxt.pipeline_state)
             buf = buffer.insert(ts.buffer, rows, achieved, nxt.done)
         else:
-            buf = buffer.insert_internal(ts.buffer, transition)
+            buf = buffer.insert_internal(ts.buffer, Transition(
+                obs=obs,
+                action=action,
+                reward=nxt.reward.astype(jnp.float32),
+                next_obs=nxt.obs,
+                discount_mask=1.0 - terminal.astype(jnp.float32),
+            ))
 
         ep_return = ts.ep_return + nxt.reward
         ep_steps = ts.ep_steps + 1

@@ -235,9 +235,9 @@ def run_peer(method: str, *, seeds: int, eval_every: int, eval_n: int, lesion_se
         if log:
             log(f"{method} seed {seed}: final eval success "
                 f"{res['curve'][-1]['success_rate']:.3f} ({res.get('wall_s', math.nan):.0f} s)")
-    return {"method": method, "settings": {"total_steps": total_steps,
-                                           **{k: _jsonable({"v": v})["v"] for k, v in hparams.items()
-                                              if isinstance(v, (int, float, str, bool, tuple, list))}},
+    plain = {k: v for k, v in hparams.items()
+             if isinstance(v, (int, float, str, bool, tuple, list))}
+    return {"method": method, "settings": _jsonable({"total_steps": total_steps, **plain}),
             "params": params, "compile_s": sum(compile_s) / max(len(compile_s), 1),
             "curves": curves, "episodes": [],
             "wall_note": "brax runs seeds one after another: wall_s is per seed"}
