@@ -11,7 +11,13 @@ cannot bound that side.
   threshold, ``inf`` if none;
 * :func:`iqm` -- interquartile mean (Agarwal et al. 2021): the mean of the middle 50 %
   after trimming ``floor(n / 4)`` values at each end (scipy's ``trim_mean(x, 0.25)``);
-* :func:`bootstrap_ci` -- percentile bootstrap over seeds of any statistic.
+* :func:`bootstrap_ci` -- percentile bootstrap over seeds of any statistic;
+* :func:`iqm_along` -- the IQM along an axis (a vectorized statistic for scipy);
+* :func:`censored_quantile` -- a linear-interpolation quantile that orders ``inf`` above
+  every finite value and answers ``inf`` whenever the interpolation touches it;
+* :func:`scipy_bootstrap_ci` -- ``scipy.stats.bootstrap`` (percentile method) of a
+  statistic over seeds, with censoring-aware interval ends;
+* :func:`performance_profile` -- fraction of runs whose score exceeds each threshold.
 """
 
 from __future__ import annotations
@@ -33,12 +39,22 @@ def first_reach(xs: Sequence[float], ys: Sequence[float], threshold: float) -> f
 def iqm(values: Sequence[float]) -> float:
     """Interquartile mean: trim ``floor(n/4)`` smallest and largest, average the rest
     (``inf`` if a kept value is censored)."""
-    v = np.sort(np.asarray(values, np.float64))
+    v = np.asarray(values, np.float64).ravel()
     if v.size == 0:
         return math.nan
-    k = int(math.floor(0.25 * v.size))
-    mid = v[k:v.size - k]
-    return float(np.mean(mid)) if np.all(np.isfinite(mid)) else math.inf
+    return float(iqm_along(v))
+
+
+def iqm_along(x, axis: int = -1) -> np.ndarray:
+    """Interquartile mean of ``x`` along ``axis`` (``floor(n/4)`` trimmed at each end).
+
+    Vectorized, so it serves as ``scipy.stats.bootstrap``'s statistic; an entry is
+    ``inf`` when a kept value is ``inf`` (a censored seed in the middle half).
+    """
+    v = np.sort(np.moveaxis(np.asarray(x, np.float64), axis, -1), axis=-1)
+    n = v.shape[-1]
+    k = n // 4
+    return np.mean(v[..., k:n - k], axis=-1)
 
 
 def median(values: Sequence[float]) -> float:
@@ -66,6 +82,70 @@ def bootstrap_ci(values: Sequence[float], stat: Callable = median, *, n_boot: in
     lo = float(np.percentile(boots, 100 * a, method="lower"))
     hi = float(np.percentile(boots, 100 * (1 - a), method="higher"))
     return lo, hi
+
+
+def censored_quantile(values: Sequence[float], q: float) -> float:
+    """The ``q`` quantile with linear interpolation between order statistics (NumPy's
+    and scipy's default, Hyndman & Fan type 7), where ``inf`` sorts above every finite
+    value: the answer is ``inf`` as soon as the interpolation uses an ``inf`` order
+    statistic with a non-zero weight.  (``np.quantile`` answers ``nan`` there, from
+    ``inf - inf``.)"""
+    v = np.sort(np.asarray(values, np.float64).ravel())
+    if v.size == 0 or np.isnan(v).any():
+        return math.nan
+    h = (v.size - 1) * float(q)
+    lo = int(math.floor(h))
+    hi = min(lo + 1, v.size - 1)
+    t = h - lo
+    if not np.isfinite(v[lo]) or (t > 0 and not np.isfinite(v[hi])):
+        return math.inf
+    return float(v[lo] + t * (v[hi] - v[lo])) if t > 0 else float(v[lo])
+
+
+def scipy_bootstrap_ci(values: Sequence[float], statistic: Callable = iqm_along, *,
+                       n_resamples: int = 9999, level: float = 0.95,
+                       seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap CI of a vectorized ``statistic`` over seeds, by
+    ``scipy.stats.bootstrap(..., method="percentile", rng=np.random.default_rng(seed))``.
+
+    With no ``inf`` in the bootstrap distribution this is scipy's own interval.  When
+    censored seeds (``inf``) make some resampled statistics ``inf``, the ends are the
+    :func:`censored_quantile` of scipy's bootstrap distribution: the upper end is
+    ``inf`` when more than about ``(1 - level) / 2`` of the resamples (2.5 % at 95 %)
+    are censored, the lower end when more than about ``(1 + level) / 2`` are (97.5 %),
+    i.e. the data cannot bound that side.  Fewer than two seeds give no interval:
+    ``(nan, nan)``.
+    """
+    import warnings
+
+    from scipy import stats as sps
+
+    v = np.asarray(values, np.float64).ravel()
+    if v.size < 2:
+        return math.nan, math.nan
+    with warnings.catch_warnings():
+        # inf resamples: scipy's std of the distribution and its own quantile warn
+        warnings.simplefilter("ignore", RuntimeWarning)
+        warnings.simplefilter("ignore", sps.DegenerateDataWarning)
+        res = sps.bootstrap((v,), statistic, n_resamples=n_resamples, vectorized=True,
+                            confidence_level=level, method="percentile",
+                            rng=np.random.default_rng(seed))
+    dist = np.asarray(res.bootstrap_distribution, np.float64)
+    if np.all(np.isfinite(dist)):
+        ci = res.confidence_interval
+        return float(ci.low), float(ci.high)
+    a = (1.0 - level) / 2.0
+    return censored_quantile(dist, a), censored_quantile(dist, 1.0 - a)
+
+
+def performance_profile(scores: Sequence[float], taus: Sequence[float]) -> np.ndarray:
+    """Fraction of runs whose score is strictly above each ``tau`` (Agarwal et al. 2021's
+    run-score distribution: ``P(score > tau)``)."""
+    s = np.asarray(scores, np.float64).ravel()
+    t = np.asarray(taus, np.float64).ravel()
+    if s.size == 0:
+        return np.full(t.shape, math.nan)
+    return (s[None, :] > t[:, None]).mean(axis=1)
 
 
 def summarize_reach(values: Sequence[float], seed: int = 0) -> dict:

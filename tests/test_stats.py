@@ -50,3 +50,38 @@ def test_bootstrap_with_censoring_has_an_open_end():
     lo, hi = stats.bootstrap_ci([10.0, 20.0, math.inf, math.inf, 30.0], stats.median)
     assert math.isfinite(lo) and math.isinf(hi)
     assert stats.finite_or_none({"a": [math.inf, 1.0]}) == {"a": [None, 1.0]}
+
+
+@given(st.lists(st.floats(-1e6, 1e6, allow_nan=False), min_size=1, max_size=30),
+       st.floats(0, 1))
+def test_censored_quantile_is_numpy_linear_on_finite_data(xs, q):
+    assert stats.censored_quantile(xs, q) == pytest.approx(float(np.quantile(xs, q)), rel=1e-9, abs=1e-6)
+
+
+def test_censored_quantile_orders_inf_last():
+    v = [1.0, 2.0, math.inf, math.inf, math.inf]  # positions 0..4, h = 4q
+    assert stats.censored_quantile(v, 0.25) == 2.0  # h = 1 exactly: no weight on inf
+    assert stats.censored_quantile(v, 0.1) == pytest.approx(1.4)
+    assert math.isinf(stats.censored_quantile(v, 0.3))  # between 2 and inf
+    assert math.isinf(stats.censored_quantile(v, 0.5))  # np.quantile says nan here
+    with np.errstate(invalid="ignore"):
+        assert math.isnan(float(np.quantile(v, 0.5)))
+
+
+def test_iqm_along_is_trim_mean_per_row_and_profile_is_a_count():
+    x = np.random.default_rng(0).random((7, 9))
+    np.testing.assert_allclose(stats.iqm_along(x, axis=1), sps.trim_mean(x, 0.25, axis=1), rtol=1e-12)
+    np.testing.assert_allclose(stats.iqm_along(x, axis=0), sps.trim_mean(x, 0.25, axis=0), rtol=1e-12)
+    s = [0.2, 0.5, 0.5, 0.9]
+    taus = [0.0, 0.2, 0.5, 0.89, 0.9, 1.0]
+    brute = [sum(v > t for v in s) / len(s) for t in taus]
+    assert stats.performance_profile(s, taus).tolist() == brute
+
+
+def test_scipy_bootstrap_ci_is_scipys_interval_and_too_few_seeds_is_none():
+    x = np.random.default_rng(2).random(9)
+    ci = sps.bootstrap((x,), lambda v, axis: sps.trim_mean(v, 0.25, axis=axis), n_resamples=500,
+                       method="percentile", rng=np.random.default_rng(4)).confidence_interval
+    got = stats.scipy_bootstrap_ci(x, n_resamples=500, seed=4)
+    assert got == pytest.approx((ci.low, ci.high), rel=1e-12)
+    assert all(math.isnan(v) for v in stats.scipy_bootstrap_ci([0.5]))

@@ -1,0 +1,439 @@
+"""``lapjax sweep report DIR``: which setting of a sweep is better, and with what confidence.
+
+    lapjax sweep report runs/shaping                  # table on stdout, DIR/report/*.png, summary.csv
+    lapjax sweep report runs/shaping --json           # the same numbers as one JSON object
+    lapjax sweep report runs/shaping --target 0.9 --no-plot
+
+    from lapjax.sweep_report import report
+    res = report("runs/shaping")                      # dict; inf = censored / not reached
+
+Input is ``DIR/results.csv`` written by ``lapjax sweep``: one row per run and evaluation
+point, with the columns ``group, run, seed``, every setting key, then ``env_steps,
+updates, success_rate, median_steps_to_target, median_ratio_to_min, total_reward,
+final``.  A *setting* is the tuple of every setting column except ``seed_offset``; its
+runs are its seeds.  Per setting the report gives, following Agarwal et al. (2021,
+"Deep RL at the edge of the statistical precipice"):
+
+* **final success**: each seed's success rate at its last evaluation (``final = 1``),
+  summarised by the interquartile mean (IQM: the mean of the middle half of the seeds,
+  :func:`lapjax.stats.iqm`) with a 95 % stratified-bootstrap confidence interval;
+* **env steps to target**: each seed's env steps at its first evaluation with success
+  rate >= ``target`` (default 0.95).  A seed that never gets there is *censored* (its
+  value is only known to exceed its budget): it is kept as ``+inf``, never dropped, so
+  the IQM is ``inf`` ("not reached") once a censored seed is in the middle half, and an
+  interval end is ``inf`` when too many resamples are censored to bound that side
+  (:func:`lapjax.stats.scipy_bootstrap_ci`); JSON writes these as ``null``;
+* the number of seeds that reached the target;
+* the median over seeds of the final evaluation's median ratio of steps to target to
+  the IK minimum (seeds whose policy completed no lesion have no ratio and are left out
+  of this median; the count that defines it is reported);
+* a ranking: by final-success IQM (higher first), then env steps to target (fewer
+  first, not reached last), then file order.
+
+**Stratified bootstrap.**  Agarwal et al. resample runs *within each stratum* -- each
+task, or here each setting -- independently and with replacement, so every bootstrap
+replicate keeps each stratum's number of runs and no stratum borrows runs from another.
+A setting's statistic depends only on its own seeds, so its interval is the bootstrap
+with that setting as the single stratum: its seeds are resampled with replacement
+(``scipy.stats.bootstrap``, percentile method, ``n_resamples`` replicates,
+``rng=np.random.default_rng(seed)``, one call per setting), and one setting's interval
+does not change when settings are added to or removed from the sweep.  The whole
+evaluation is one task (the lesion distribution), so there are no task strata to add.
+
+Figures in ``DIR/report/``: ``success_vs_env_steps.png`` (per setting, the IQM over
+seeds of the evaluation success rate at each evaluation point, the band spanning the
+minimum to the maximum seed; one panel per group of static choices),
+``final_success.png`` (final-success IQM with its 95 % CI as error bars, in rank order),
+``performance_profile.png`` (per setting, the fraction of its runs whose final success
+exceeds tau, for tau in [0, 1]; Agarwal et al.'s performance profile, without bands).
+``DIR/report/summary.csv`` holds one row per setting in rank order.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from lapjax import stats
+from lapjax.errors import InputError
+
+RESULTS = "results.csv"
+REPORT_DIR = "report"
+ID_COLUMNS = ("group", "run", "seed")
+METRIC_COLUMNS = ("env_steps", "updates", "success_rate", "median_steps_to_target",
+                  "median_ratio_to_min", "total_reward", "final")
+NOT_SETTING = {"seed_offset"}  # a setting's seeds may come from several offsets
+FIGURES = ("success_vs_env_steps.png", "final_success.png", "performance_profile.png")
+SUMMARY_FIELDS = ["rank", "setting", "group", "seeds", "final_success_iqm",
+                  "final_success_ci_low", "final_success_ci_high", "steps_to_target_iqm",
+                  "steps_to_target_ci_low", "steps_to_target_ci_high", "reached",
+                  "ratio_to_min_median", "ratio_to_min_seeds"]
+
+
+# ---------------------------------------------------------------------------- reading
+
+def _number(text: str, column: str, line: int, *, nan_ok: bool) -> float:
+    try:
+        x = float(text)
+    except (TypeError, ValueError):
+        x = None
+    if x is None or (math.isnan(x) and not nan_ok) or math.isinf(x):
+        allowed = "a number or nan" if nan_ok else "a finite number"
+        raise InputError(f"{RESULTS} line {line}, {column}: got {text!r}, allowed {allowed}")
+    return x
+
+
+def load_results(sweep_dir) -> tuple[list[str], dict[str, list[str]], list[dict]]:
+    """Read ``DIR/results.csv`` into runs.
+
+    Returns ``(setting_keys, setting_values, runs)``: the setting columns (the CSV's
+    columns that are neither ids nor metrics, minus ``seed_offset`` and any column that
+    changes within a run), and one dict per run with ``group``, ``run``, ``seed``,
+    ``setting`` (tuple of the setting columns' text) and NumPy arrays sorted by env steps.
+    Bad input raises :class:`InputError` naming the file, line and column.
+    """
+    d = Path(sweep_dir)
+    if not d.is_dir():
+        what = "a file" if d.exists() else "no such directory"
+        raise InputError(f"DIR: got {str(d)!r} ({what}), allowed a directory written by lapjax sweep")
+    path = d / RESULTS
+    if not path.is_file():
+        raise InputError(f"DIR: got {str(d)!r} (no {RESULTS}), allowed a directory written by "
+                         "lapjax sweep (a sweep writes results.csv after its first finished group)")
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+    except (UnicodeDecodeError, csv.Error) as e:
+        raise InputError(f"{RESULTS}: got an unreadable file ({e}), allowed a CSV written by lapjax sweep")
+    if not rows or not any(c.strip() for c in rows[0]):
+        raise InputError(f"{RESULTS}: got an empty file, allowed a header and one row per run and evaluation")
+    header = [c.strip() for c in rows[0]]
+    missing = [c for c in ID_COLUMNS + METRIC_COLUMNS if c not in header]
+    if missing:
+        raise InputError(f"{RESULTS}: got no column(s) {', '.join(missing)}, allowed the columns "
+                         f"{', '.join(ID_COLUMNS)}, the settings, {', '.join(METRIC_COLUMNS)}")
+    if len(set(header)) != len(header):
+        dup = sorted({c for c in header if header.count(c) > 1})
+        raise InputError(f"{RESULTS}: got column(s) {', '.join(dup)} twice, allowed each column once")
+    body = [(i + 2, r) for i, r in enumerate(rows[1:]) if any(c.strip() for c in r)]
+    if not body:
+        raise InputError(f"{RESULTS}: got a header and no rows, allowed one row per run and evaluation")
+    col = {c: i for i, c in enumerate(header)}
+    candidates = [c for c in header if c not in ID_COLUMNS and c not in METRIC_COLUMNS
+                  and c not in NOT_SETTING]
+
+    by_run: dict[tuple[str, str], dict] = {}
+    for line, r in body:
+        if len(r) != len(header):
+            raise InputError(f"{RESULTS} line {line}: got {len(r)} fields, allowed {len(header)} (one per column)")
+        key = (r[col["group"]].strip(), r[col["run"]].strip())
+        seed = r[col["seed"]].strip()
+        _number(seed, "seed", line, nan_ok=False)
+        run = by_run.setdefault(key, {"group": key[0], "run": key[1], "seed": seed, "rows": [],
+                                      "values": {c: set() for c in candidates}, "line": line})
+        if run["seed"] != seed:
+            raise InputError(f"{RESULTS} line {line}, seed: got {seed!r} for run {key[1]} of group "
+                             f"{key[0]} (line {run['line']} says {run['seed']!r}), allowed one seed per run")
+        for c in candidates:
+            run["values"][c].add(r[col[c]].strip())
+        m = {c: _number(r[col[c]], c, line,
+                        nan_ok=c in ("median_steps_to_target", "median_ratio_to_min", "total_reward"))
+             for c in METRIC_COLUMNS}
+        if not 0.0 <= m["success_rate"] <= 1.0:
+            raise InputError(f"{RESULTS} line {line}, success_rate: got {m['success_rate']}, allowed 0 .. 1")
+        if m["env_steps"] < 0:
+            raise InputError(f"{RESULTS} line {line}, env_steps: got {m['env_steps']}, allowed >= 0")
+        if m["final"] not in (0.0, 1.0):
+            raise InputError(f"{RESULTS} line {line}, final: got {m['final']}, allowed 0 or 1")
+        run["rows"].append(m)
+
+    # a column that changes within a run is a per-evaluation quantity, not a setting
+    keys = [c for c in candidates if all(len(run["values"][c]) == 1 for run in by_run.values())]
+    runs = []
+    for run in by_run.values():
+        rows_ = sorted(run["rows"], key=lambda m: m["env_steps"])
+        arr = {c: np.array([m[c] for m in rows_], np.float64) for c in METRIC_COLUMNS}
+        xs = arr["env_steps"]
+        if np.any(np.diff(xs) == 0):
+            raise InputError(f"{RESULTS}: got two rows at the same env_steps for run {run['run']} of "
+                             f"group {run['group']}, allowed one row per run and evaluation")
+        last = np.flatnonzero(arr["final"] == 1.0)
+        if last.size and last[-1] != xs.size - 1:
+            raise InputError(f"{RESULTS}: got final = 1 before the last evaluation of run {run['run']} "
+                             f"of group {run['group']}, allowed final = 1 on its last evaluation")
+        runs.append({"group": run["group"], "run": run["run"], "seed": run["seed"],
+                     "setting": tuple(next(iter(run["values"][c])) for c in keys),
+                     "complete": bool(last.size), **arr})
+    values = {c: sorted({r["setting"][i] for r in runs}, key=_natural) for i, c in enumerate(keys)}
+    return keys, values, runs
+
+
+def _natural(text: str):
+    """Sort numbers numerically, then text."""
+    try:
+        return (0, float(text), "")
+    except ValueError:
+        return (1, 0.0, text)
+
+
+# --------------------------------------------------------------------------- statistics
+
+def _setting_stats(runs: list[dict], target: float, n_resamples: int, level: float,
+                   seed: int) -> dict:
+    final = np.array([r["success_rate"][-1] for r in runs])
+    reach = np.array([stats.first_reach(r["env_steps"], r["success_rate"], target) for r in runs])
+    ratio = np.array([r["median_ratio_to_min"][-1] for r in runs])
+    ok = np.isfinite(ratio)
+    ci = dict(n_resamples=n_resamples, level=level, seed=seed)
+    return {
+        "seeds": len(runs),
+        "seed_values": [r["seed"] for r in runs],
+        "final_env_steps": [float(r["env_steps"][-1]) for r in runs],
+        "final_success": {"per_seed": final.tolist(), "iqm": stats.iqm(final),
+                          "ci": list(stats.scipy_bootstrap_ci(final, **ci))},
+        "steps_to_target": {"per_seed": reach.tolist(), "iqm": stats.iqm(reach),
+                            "ci": list(stats.scipy_bootstrap_ci(reach, **ci)),
+                            "reached": int(np.isfinite(reach).sum())},
+        "ratio_to_min": {"median": float(np.median(ratio[ok])) if ok.any() else math.nan,
+                         "seeds": int(ok.sum())},
+    }
+
+
+def _rank_key(s: dict):
+    succ = s["final_success"]["iqm"]
+    steps = s["steps_to_target"]["iqm"]
+    return (-succ if math.isfinite(succ) else math.inf, steps if not math.isnan(steps) else math.inf,
+            s["order"])
+
+
+def report(sweep_dir, target: float = 0.95, *, plot: bool = True, n_resamples: int = 9999,
+           level: float = 0.95, seed: int = 0) -> dict:
+    """Summarise the sweep in ``sweep_dir`` (see the module docstring) and write
+    ``DIR/report/summary.csv`` (and, with ``plot``, the three figures).
+
+    Returns a dict: ``target``, ``settings`` (in rank order, each with ``rank``,
+    ``label``, ``setting`` (the columns that differ between settings), ``group``,
+    ``runs``, ``seeds``, ``final_success``, ``steps_to_target``, ``ratio_to_min``),
+    ``fixed`` (setting columns equal in every run), ``files``.  Censored values are
+    ``math.inf``; use :func:`lapjax.stats.finite_or_none` before writing JSON.
+    """
+    if not isinstance(target, (int, float)) or not 0.0 < float(target) <= 1.0:
+        raise InputError(f"--target: got {target!r}, allowed 0 < target <= 1 (a success rate)")
+    if int(n_resamples) < 1:
+        raise InputError(f"n_resamples: got {n_resamples!r}, allowed >= 1")
+    if not 0.0 < float(level) < 1.0:
+        raise InputError(f"level: got {level!r}, allowed 0 < level < 1")
+    keys, values, runs = load_results(sweep_dir)
+    varying = [c for c in keys if len(values[c]) > 1]
+    fixed = {c: values[c][0] for c in keys if len(values[c]) == 1}
+    groups: dict[tuple, list[dict]] = {}
+    for r in runs:
+        groups.setdefault(r["setting"], []).append(r)
+    settings = []
+    for order, (setting, members) in enumerate(groups.items()):
+        members.sort(key=lambda r: _natural(r["seed"]))
+        seeds = [r["seed"] for r in members]
+        dup = sorted({s for s in seeds if seeds.count(s) > 1})
+        if dup:
+            raise InputError(f"{RESULTS}: got seed {dup[0]} twice in one setting, allowed each seed "
+                             "once per setting")
+        named = dict(zip(keys, setting))
+        shown = {c: named[c] for c in varying}
+        label = ", ".join(f"{c}={v}" for c, v in shown.items()) or "(one setting)"
+        grps = sorted({r["group"] for r in members}, key=_natural)
+        s = {"label": label, "setting": shown, "group": ",".join(grps),
+             "runs": [r["run"] for r in members], "order": order,
+             "incomplete_runs": [r["run"] for r in members if not r["complete"]],
+             **_setting_stats(members, float(target), int(n_resamples), float(level), int(seed))}
+        s["_curves"] = members
+        settings.append(s)
+    settings.sort(key=_rank_key)
+    for i, s in enumerate(settings):
+        s["rank"] = i + 1
+
+    out = Path(sweep_dir) / REPORT_DIR
+    if out.exists() and not out.is_dir():
+        raise InputError(f"DIR/{REPORT_DIR}: got {str(out)!r} (a file), allowed a directory the report can write")
+    try:
+        out.mkdir(exist_ok=True)
+        files = [str(_write_summary(out / "summary.csv", settings))]
+        if plot:
+            files += [str(p) for p in _plot(out, settings, float(target), level)]
+    except OSError as e:
+        raise InputError(f"DIR/{REPORT_DIR}: got {e.strerror or e} writing {str(out)!r}, allowed a writable directory")
+    for s in settings:
+        del s["_curves"], s["order"]
+        if s["incomplete_runs"]:
+            print(f"warning: setting {s['label']}: run(s) {', '.join(s['incomplete_runs'])} have no final "
+                  "evaluation (an unfinished group?); their last evaluation is used", file=sys.stderr)
+    return {"sweep_dir": str(sweep_dir), "target": float(target), "level": float(level),
+            "n_resamples": int(n_resamples), "bootstrap_seed": int(seed),
+            "settings": settings, "varying": varying, "fixed": fixed,
+            "runs": len(runs), "files": files}
+
+
+# ------------------------------------------------------------------------------ output
+
+def _write_summary(path: Path, settings: list[dict]) -> Path:
+    varying = list(settings[0]["setting"]) if settings else []
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=SUMMARY_FIELDS[:2] + varying + SUMMARY_FIELDS[2:])
+        w.writeheader()
+        for s in settings:
+            fs, st = s["final_success"], s["steps_to_target"]
+            w.writerow({"rank": s["rank"], "setting": s["label"], **s["setting"], "group": s["group"],
+                        "seeds": s["seeds"], "final_success_iqm": fs["iqm"],
+                        "final_success_ci_low": fs["ci"][0], "final_success_ci_high": fs["ci"][1],
+                        "steps_to_target_iqm": st["iqm"], "steps_to_target_ci_low": st["ci"][0],
+                        "steps_to_target_ci_high": st["ci"][1], "reached": st["reached"],
+                        "ratio_to_min_median": s["ratio_to_min"]["median"],
+                        "ratio_to_min_seeds": s["ratio_to_min"]["seeds"]})
+    return path
+
+
+def _fmt_pct(x: float) -> str:
+    return "-" if math.isnan(x) else f"{100 * x:.1f}"
+
+
+def _fmt_steps(x: float) -> str:
+    if math.isnan(x):
+        return "-"
+    if math.isinf(x):
+        return "inf"
+    return f"{x / 1e3:.1f}k" if x < 1e6 else f"{x / 1e6:.2f}M"
+
+
+def format_table(res: dict) -> str:
+    """The report as a plain-text table (one line per setting, rank order)."""
+    pct = round(100 * res["level"])
+    rows = [("rank", "setting", "seeds", f"final success % IQM [{pct}% CI]",
+             f"env steps to {100 * res['target']:g}% IQM [{pct}% CI]", "reached", "ratio to IK min")]
+    for s in res["settings"]:
+        fs, st, ra = s["final_success"], s["steps_to_target"], s["ratio_to_min"]
+        rows.append((str(s["rank"]), s["label"], str(s["seeds"]),
+                     f"{_fmt_pct(fs['iqm'])} [{_fmt_pct(fs['ci'][0])}, {_fmt_pct(fs['ci'][1])}]",
+                     ("not reached" if math.isinf(st["iqm"]) else _fmt_steps(st["iqm"]))
+                     + f" [{_fmt_steps(st['ci'][0])}, {_fmt_steps(st['ci'][1])}]",
+                     f"{st['reached']}/{s['seeds']}",
+                     "-" if math.isnan(ra["median"]) else f"{ra['median']:.2f} ({ra['seeds']})"))
+    width = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w) if i == 1 else c.rjust(w) for i, (c, w) in enumerate(zip(r, width))).rstrip()
+             for r in rows]
+    head = [f"{res['runs']} runs, {len(res['settings'])} setting(s); IQM over seeds, stratified-bootstrap "
+            f"{pct}% CIs ({res['n_resamples']} resamples); a seed that never reached the target counts as inf"]
+    if res["fixed"]:
+        head.append("fixed: " + ", ".join(f"{k}={v}" for k, v in res["fixed"].items()
+                                          if k not in ("seeds",)))
+    return "\n".join(head + lines)
+
+
+def _plot(out: Path, settings: list[dict], target: float, level: float) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    colour = {s["label"]: colours[i % len(colours)] for i, s in
+              enumerate(sorted(settings, key=lambda s: s["rank"]))}
+    small = 7 if len(settings) > 8 else 9
+    paths = []
+
+    # success vs env steps: one panel per group, IQM line and min-max band per setting
+    groups = sorted({s["group"] for s in settings}, key=_natural)
+    ncol = min(len(groups), 3)
+    nrow = math.ceil(len(groups) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(5.2 * ncol, 3.8 * nrow), squeeze=False)
+    for ax, g in zip(axes.flat, groups):
+        members = [s for s in settings if s["group"] == g]
+        # the columns that name the group (equal within it) title the panel; the rest label lines
+        common = [c for c in members[0]["setting"]
+                  if len({s["setting"][c] for s in members}) == 1] if len(groups) > 1 else []
+        for s in members:
+            line = ", ".join(f"{c}={v}" for c, v in s["setting"].items() if c not in common)
+            curves = s["_curves"]
+            xs = np.unique(np.concatenate([c["env_steps"] for c in curves]))
+            ys = np.full((len(curves), xs.size), np.nan)
+            for i, c in enumerate(curves):
+                ys[i, np.searchsorted(xs, c["env_steps"])] = c["success_rate"]
+            have = ~np.isnan(ys)
+            m = np.array([stats.iqm(ys[have[:, j], j]) for j in range(xs.size)])
+            lo = np.array([ys[have[:, j], j].min() for j in range(xs.size)])
+            hi = np.array([ys[have[:, j], j].max() for j in range(xs.size)])
+            ax.plot(xs, 100 * m, marker="o", ms=3, color=colour[s["label"]], label=line or s["label"])
+            ax.fill_between(xs, 100 * lo, 100 * hi, color=colour[s["label"]], alpha=0.2)
+        ax.axhline(100 * target, color="grey", ls=":", lw=1)
+        ax.set(xlabel="env steps", ylabel="eval success %", ylim=(-2, 102),
+               title=", ".join(f"{c}={members[0]['setting'][c]}" for c in common) or
+               (f"group {g}" if len(groups) > 1 else ""))
+        ax.legend(fontsize=small)
+    for ax in list(axes.flat)[len(groups):]:
+        ax.set_visible(False)
+    fig.suptitle("Evaluation success vs env steps (IQM over seeds; band: min-max over seeds)")
+    fig.tight_layout()
+    paths.append(out / FIGURES[0])
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    # final success with CI bars, rank order top to bottom
+    ranked = sorted(settings, key=lambda s: s["rank"])
+    fig, ax = plt.subplots(figsize=(7.5, 0.9 + 0.35 * len(ranked)))
+    y = np.arange(len(ranked))[::-1]
+    for yi, s in zip(y, ranked):
+        fs = s["final_success"]
+        lo, hi = fs["ci"]
+        ax.plot(100 * np.array(fs["per_seed"]), np.full(len(fs["per_seed"]), yi), "x",
+                color="grey", ms=4, alpha=0.7)
+        if math.isfinite(lo):
+            ax.errorbar(100 * fs["iqm"], yi, xerr=[[100 * (fs["iqm"] - lo)], [100 * (hi - fs["iqm"])]],
+                        fmt="o", capsize=3, color=colour[s["label"]])
+        else:
+            ax.plot(100 * fs["iqm"], yi, "o", color=colour[s["label"]])
+    ax.set_yticks(y, [s["label"] for s in ranked], fontsize=small)
+    ax.axvline(100 * target, color="grey", ls=":", lw=1)
+    ax.set(xlabel=f"final eval success % (IQM, {round(100 * level)}% stratified-bootstrap CI; x: seeds)",
+           xlim=(-2, 102))
+    fig.tight_layout()
+    paths.append(out / FIGURES[1])
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    # performance profile
+    taus = np.linspace(0.0, 1.0, 201)
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    for s in ranked:
+        ax.step(taus, stats.performance_profile(s["final_success"]["per_seed"], taus), where="post",
+                color=colour[s["label"]], label=s["label"])
+    ax.set(xlabel="tau (final eval success rate)", ylabel="fraction of runs with success > tau",
+           ylim=(-0.02, 1.02), title="Performance profile (final eval success)")
+    ax.legend(fontsize=small, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    paths.append(out / FIGURES[2])
+    fig.savefig(paths[-1], dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return paths
+
+
+# --------------------------------------------------------------------------------- CLI
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("dir", metavar="DIR", help="sweep directory written by lapjax sweep (holds results.csv)")
+    p.add_argument("--target", type=float, default=0.95,
+                   help="success rate whose first reaching is timed (default 0.95)")
+    p.add_argument("--json", action="store_true", help="print one JSON object (inf/censored -> null)")
+    p.add_argument("--no-plot", action="store_true", help="write summary.csv only, no figures")
+
+
+def run(args) -> int:
+    res = report(args.dir, target=args.target, plot=not args.no_plot)
+    if args.json:
+        print(json.dumps(stats.finite_or_none(res), indent=1))
+    else:
+        print(format_table(res))
+        print("wrote " + ", ".join(res["files"]), file=sys.stderr)
+    return 0

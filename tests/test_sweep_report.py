@@ -1,0 +1,262 @@
+"""lapjax sweep report on synthetic results.csv files with known answers.
+
+References are independent of the report's code: IQMs worked by hand, intervals from a
+direct ``scipy.stats.bootstrap`` call with ``scipy.stats.trim_mean`` as the statistic
+(same data, seed, method and resample count), censored interval ends from that
+bootstrap distribution with ``inf`` replaced by a huge finite number.
+"""
+
+import argparse
+import csv
+import json
+import math
+import warnings
+
+import numpy as np
+import pytest
+from scipy import stats as sps
+
+from lapjax import sweep_report
+from lapjax.errors import InputError
+
+STEPS = [10_000 * (i + 1) for i in range(8)]
+INF = math.inf
+# setting name -> (static/numeric columns, group, finals, first-reach env steps, final ratios)
+SETTINGS = {
+    "A": ({"reward": "paper", "env.success_bonus": "10.0"}, 0,
+          [0.5, 0.9, 0.96, 0.97, 0.99], [INF, INF, 80_000, 30_000, 20_000],
+          [1.3, 1.2, 1.1, 1.05, 1.0]),
+    "B": ({"reward": "sparse", "env.success_bonus": "10.0"}, 1,
+          [0.96, 0.97, 0.98, 0.99, 1.0, 0.96, 0.95, 0.6],
+          [10_000, 10_000, 20_000, 20_000, 20_000, 30_000, 40_000, INF],
+          [1.1, 1.1, 1.0, 1.0, 1.2, 1.3, 1.1, 2.0]),
+    # the same finals as B (a tie on success), all seeds reached, later than B
+    "D": ({"reward": "sparse", "env.success_bonus": "100.0"}, 1,
+          [0.96, 0.97, 0.98, 0.99, 1.0, 0.96, 0.95, 0.6],
+          [20_000, 20_000, 40_000, 40_000, 40_000, 60_000, 80_000, 30_000],
+          [1.0] * 8),
+    "C": ({"reward": "potential", "env.success_bonus": "10.0"}, 2,
+          [0.2, 0.3, 0.1, 0.4], [INF] * 4, [1.5, math.nan, 1.7, 1.9]),
+}
+FIXED = {"actor_lr": "0.001", "descriptor": "fine", "hidden": "128x128", "seeds": "8"}
+METRICS = ["env_steps", "updates", "success_rate", "median_steps_to_target",
+           "median_ratio_to_min", "total_reward", "final"]
+N_BOOT = 2000
+SEED = 3
+
+
+def _curve(reach: float, final: float) -> list[float]:
+    """Success at STEPS: below 0.95 before ``reach``, 0.97 from it, ``final`` at the end."""
+    ys = [0.1 * (i + 1) if x < reach else 0.97 for i, x in enumerate(STEPS)]
+    ys[-1] = final
+    assert (final >= 0.95) <= (reach <= STEPS[-1])  # a final >= target has reached it
+    return ys
+
+
+def write_results(d, settings=SETTINGS, fixed=FIXED, seed_offset=0):
+    d.mkdir(parents=True, exist_ok=True)
+    keys = sorted({*fixed, "seed_offset", *next(iter(settings.values()))[0]})
+    header = ["group", "run", "seed", *keys, *METRICS]
+    rows, run = [], 0
+    for cols, group, finals, reach, ratios in settings.values():
+        for s, (f, r, q) in enumerate(zip(finals, reach, ratios)):
+            for i, (x, y) in enumerate(zip(STEPS, _curve(r, f))):
+                row = {"group": group, "run": run, "seed": seed_offset + s, **fixed, **cols,
+                       "seed_offset": seed_offset, "env_steps": x, "updates": x // 2,
+                       "success_rate": y, "median_steps_to_target": 45.0,
+                       "median_ratio_to_min": q if i == len(STEPS) - 1 else 1.5,
+                       "total_reward": -3.0 + y, "final": int(i == len(STEPS) - 1)}
+                rows.append([row[k] for k in header])
+            run += 1
+    with open(d / "results.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        w.writerows(rows)
+    return d
+
+
+def _scipy(x):
+    with warnings.catch_warnings():  # inf resamples: scipy's standard error warns
+        warnings.simplefilter("ignore", RuntimeWarning)
+        warnings.simplefilter("ignore", sps.DegenerateDataWarning)
+        return _bootstrap(x)
+
+
+def _bootstrap(x):
+    return sps.bootstrap((np.asarray(x, float),), lambda v, axis: sps.trim_mean(v, 0.25, axis=axis),
+                         n_resamples=N_BOOT, method="percentile", rng=np.random.default_rng(SEED))
+
+
+def _censored_ref(dist, q):
+    big = 1e300
+    v = np.quantile(np.where(np.isinf(dist), big, dist), q)
+    return INF if v > 1e200 else float(v)
+
+
+@pytest.fixture(scope="module")
+def res(tmp_path_factory):
+    d = write_results(tmp_path_factory.mktemp("sweep") / "s")
+    return sweep_report.report(d, plot=False, n_resamples=N_BOOT, seed=SEED)
+
+
+def _by_reward(res):
+    return {(s["setting"]["reward"], s["setting"]["env.success_bonus"]): s for s in res["settings"]}
+
+
+def _named(res, name):
+    cols = SETTINGS[name][0]
+    return _by_reward(res)[(cols["reward"], cols["env.success_bonus"])]
+
+
+def test_iqm_by_hand_and_cis_equal_a_direct_scipy_bootstrap(res):
+    b = _named(res, "B")
+    # 8 seeds: drop 2 at each end of [0.6, .95, .96, .96, .97, .98, .99, 1.0]
+    assert b["final_success"]["iqm"] == pytest.approx((0.96 + 0.96 + 0.97 + 0.98) / 4, abs=1e-12)
+    a = _named(res, "A")  # 5 seeds: drop 1 at each end of [.5, .9, .96, .97, .99]
+    assert a["final_success"]["iqm"] == pytest.approx((0.9 + 0.96 + 0.97) / 3, abs=1e-12)
+    c = _named(res, "C")
+    assert c["final_success"]["iqm"] == pytest.approx(0.25, abs=1e-12)
+    for name in SETTINGS:
+        s = _named(res, name)
+        ci = _scipy(SETTINGS[name][2]).confidence_interval
+        assert s["final_success"]["ci"] == pytest.approx([ci.low, ci.high], rel=1e-12, abs=1e-12)
+        assert s["final_success"]["ci"][0] <= s["final_success"]["iqm"] <= s["final_success"]["ci"][1]
+    # steps to target with no censored seed: scipy's own interval
+    d = _named(res, "D")
+    assert d["steps_to_target"]["iqm"] == pytest.approx((30e3 + 40e3 + 40e3 + 40e3) / 4)
+    ci = _scipy(SETTINGS["D"][3]).confidence_interval
+    assert d["steps_to_target"]["ci"] == pytest.approx([ci.low, ci.high], rel=1e-12)
+    assert res["n_resamples"] == N_BOOT and res["bootstrap_seed"] == SEED
+
+
+def test_censored_seeds_count_as_inf_not_dropped(res):
+    b = _named(res, "B")
+    st = b["steps_to_target"]
+    assert st["reached"] == 7 and b["seeds"] == 8
+    assert sorted(st["per_seed"])[-1] == INF
+    # kept as inf: middle half of [10, 10, 20, 20, 20, 30, 40, inf]k; dropping it says 20k
+    assert st["iqm"] == pytest.approx(22_500.0)
+    assert sps.trim_mean([10e3, 10e3, 20e3, 20e3, 20e3, 30e3, 40e3], 0.25) == pytest.approx(20e3)
+    dist = _scipy(SETTINGS["B"][3]).bootstrap_distribution
+    assert np.isinf(dist).mean() > 0.025  # enough censored resamples to open the upper end
+    assert st["ci"] == pytest.approx([_censored_ref(dist, 0.025), _censored_ref(dist, 0.975)])
+    assert math.isfinite(st["ci"][0]) and st["ci"][1] == INF
+    a = _named(res, "A")["steps_to_target"]  # 2 of 5 censored: one is in the middle half
+    assert a["reached"] == 3 and a["iqm"] == INF and a["ci"][1] == INF
+    dist = _scipy(SETTINGS["A"][3]).bootstrap_distribution
+    assert a["ci"][0] == pytest.approx(_censored_ref(dist, 0.025))
+    c = _named(res, "C")["steps_to_target"]  # no seed reached
+    assert c["reached"] == 0 and c["iqm"] == INF and c["ci"] == [INF, INF]
+    # the ratio to the IK minimum: median over the seeds that define it
+    assert _named(res, "C")["ratio_to_min"] == {"median": 1.7, "seeds": 3}
+    assert _named(res, "B")["ratio_to_min"]["median"] == pytest.approx(1.1)
+
+
+def test_ranking_by_success_then_steps(res):
+    order = [(s["setting"]["reward"], s["setting"]["env.success_bonus"]) for s in res["settings"]]
+    # B and D tie on final success; B reaches 95 % sooner
+    assert order == [("sparse", "10.0"), ("sparse", "100.0"), ("paper", "10.0"), ("potential", "10.0")]
+    assert [s["rank"] for s in res["settings"]] == [1, 2, 3, 4]
+    assert res["varying"] == ["env.success_bonus", "reward"]
+    assert res["fixed"]["hidden"] == "128x128" and "seed_offset" not in res["fixed"]
+    assert res["runs"] == 25
+
+
+def _args(d, *extra):
+    p = argparse.ArgumentParser()
+    sweep_report.add_arguments(p)
+    return p.parse_args([str(d), *extra])
+
+
+def test_json_summary_csv_and_figures(tmp_path, capsys):
+    d = write_results(tmp_path / "s")
+    assert sweep_report.run(_args(d, "--json")) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [s["rank"] for s in out["settings"]] == [1, 2, 3, 4]
+    assert out["settings"][3]["steps_to_target"]["ci"] == [None, None]  # inf -> null
+    assert out["settings"][0]["steps_to_target"]["ci"][1] is None
+    for name in sweep_report.FIGURES:
+        data = (d / "report" / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    with open(d / "report" / "summary.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["reward"] for r in rows] == ["sparse", "sparse", "paper", "potential"]
+    for r, s in zip(rows, out["settings"]):
+        assert float(r["final_success_iqm"]) == pytest.approx(s["final_success"]["iqm"])
+        assert int(r["reached"]) == s["steps_to_target"]["reached"]
+    assert rows[3]["steps_to_target_iqm"] == "inf"
+    # the table: one line per setting after the header lines, ranked
+    assert sweep_report.run(_args(d, "--no-plot", "--target", "0.9")) == 0
+    table = capsys.readouterr().out.splitlines()
+    assert "reward=sparse" in table[3] and "env.success_bonus=10.0" in table[3]
+    assert "not reached" in table[-1] and "0/4" in table[-1]
+
+
+def test_one_setting_and_one_seed(tmp_path):
+    one = {"A": SETTINGS["A"]}
+    res = sweep_report.report(write_results(tmp_path / "one", one), plot=False, n_resamples=200)
+    assert len(res["settings"]) == 1 and res["settings"][0]["label"] == "(one setting)"
+    single = {"A": (SETTINGS["A"][0], 0, [0.97], [30_000], [1.1])}
+    s = sweep_report.report(write_results(tmp_path / "single", single), plot=True)["settings"][0]
+    assert s["final_success"]["iqm"] == 0.97 and all(math.isnan(x) for x in s["final_success"]["ci"])
+
+
+def _bad(tmp_path, text: str):
+    d = tmp_path / "bad"
+    d.mkdir(exist_ok=True)
+    (d / "results.csv").write_text(text)
+    return d
+
+
+@pytest.mark.parametrize("case,needle", [
+    ("missing_dir", "DIR"), ("a_file", "DIR"), ("no_results", "results.csv"),
+    ("empty", "empty"), ("header_only", "no rows"), ("no_column", "success_rate"),
+    ("ragged", "fields"), ("not_a_number", "success_rate"), ("rate_above_one", "success_rate"),
+    ("binary", "results.csv"), ("target", "--target"), ("duplicate_seed", "seed"),
+])
+def test_bad_inputs_raise_one_line_input_errors(tmp_path, case, needle):
+    good = write_results(tmp_path / "good")
+    text = (good / "results.csv").read_text()
+    header, first = text.splitlines()[:2]
+    d, extra = tmp_path / "bad", []
+    if case == "missing_dir":
+        d = tmp_path / "nowhere"
+    elif case == "a_file":
+        d = good / "results.csv"
+    elif case == "no_results":
+        d.mkdir()
+    elif case == "empty":
+        _bad(tmp_path, "")
+    elif case == "header_only":
+        _bad(tmp_path, header + "\n")
+    elif case == "no_column":
+        _bad(tmp_path, text.replace("success_rate", "success"))
+    elif case == "ragged":
+        _bad(tmp_path, text + "1,2,3\n")
+    elif case == "not_a_number":
+        cols = header.split(",")
+        row = first.split(",")
+        row[cols.index("success_rate")] = "abc"
+        _bad(tmp_path, header + "\n" + ",".join(row) + "\n")
+    elif case == "rate_above_one":
+        cols = header.split(",")
+        row = first.split(",")
+        row[cols.index("success_rate")] = "1.5"
+        _bad(tmp_path, header + "\n" + ",".join(row) + "\n")
+    elif case == "binary":
+        d.mkdir()
+        (d / "results.csv").write_bytes(b"\xff\xfe\x00\x81" * 50)
+    elif case == "target":
+        d, extra = good, ["--target", "1.5"]
+    elif case == "duplicate_seed":
+        cols = header.split(",")
+        lines = text.splitlines()
+        second = [ln.split(",") for ln in lines[9:17]]  # run 1 (setting A, seed 1) -> seed 0
+        for r in second:
+            r[cols.index("seed")] = "0"
+        _bad(tmp_path, "\n".join(lines[:9] + [",".join(r) for r in second]) + "\n")
+        needle = "seed 0 twice"
+    with pytest.raises(InputError) as e:
+        sweep_report.run(_args(d, "--no-plot", *extra))
+    msg = str(e.value)
+    assert needle in msg and "\n" not in msg and "allowed" in msg
