@@ -174,6 +174,18 @@ def load_results(sweep_dir) -> tuple[list[str], dict[str, list[str]], list[dict]
     return keys, values, runs
 
 
+def _value(text: str):
+    """CSV text as a number where it is one (``"3"`` -> 3, ``"1e-3"`` -> 0.001), else the text."""
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
 def _natural(text: str):
     """Sort numbers numerically, then text."""
     try:
@@ -193,7 +205,7 @@ def _setting_stats(runs: list[dict], target: float, n_resamples: int, level: flo
     ci = dict(n_resamples=n_resamples, level=level, seed=seed)
     return {
         "seeds": len(runs),
-        "seed_values": [r["seed"] for r in runs],
+        "seed_values": [_value(r["seed"]) for r in runs],
         "final_env_steps": [float(r["env_steps"][-1]) for r in runs],
         "final_success": {"per_seed": final.tolist(), "iqm": stats.iqm(final),
                           "ci": list(stats.scipy_bootstrap_ci(final, **ci))},
@@ -231,7 +243,7 @@ def report(sweep_dir, target: float = 0.95, *, plot: bool = True, n_resamples: i
         raise InputError(f"level: got {level!r}, allowed 0 < level < 1")
     keys, values, runs = load_results(sweep_dir)
     varying = [c for c in keys if len(values[c]) > 1]
-    fixed = {c: values[c][0] for c in keys if len(values[c]) == 1}
+    fixed = {c: _value(values[c][0]) for c in keys if len(values[c]) == 1}
     groups: dict[tuple, list[dict]] = {}
     for r in runs:
         groups.setdefault(r["setting"], []).append(r)
@@ -244,11 +256,11 @@ def report(sweep_dir, target: float = 0.95, *, plot: bool = True, n_resamples: i
             raise InputError(f"{RESULTS}: got seed {dup[0]} twice in one setting, allowed each seed "
                              "once per setting")
         named = dict(zip(keys, setting))
-        shown = {c: named[c] for c in varying}
-        label = ", ".join(f"{c}={v}" for c, v in shown.items()) or "(one setting)"
+        label = ", ".join(f"{c}={named[c]}" for c in varying) or "(one setting)"
+        shown = {c: _value(named[c]) for c in varying}
         grps = sorted({r["group"] for r in members}, key=_natural)
         s = {"label": label, "setting": shown, "group": ",".join(grps),
-             "runs": [r["run"] for r in members], "order": order,
+             "runs": [_value(r["run"]) for r in members], "order": order,
              "incomplete_runs": [r["run"] for r in members if not r["complete"]],
              **_setting_stats(members, float(target), int(n_resamples), float(level), int(seed))}
         s["_curves"] = members

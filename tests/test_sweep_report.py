@@ -105,7 +105,7 @@ def _by_reward(res):
 
 def _named(res, name):
     cols = SETTINGS[name][0]
-    return _by_reward(res)[(cols["reward"], cols["env.success_bonus"])]
+    return _by_reward(res)[(cols["reward"], float(cols["env.success_bonus"]))]
 
 
 def test_iqm_by_hand_and_cis_equal_a_direct_scipy_bootstrap(res):
@@ -155,10 +155,12 @@ def test_censored_seeds_count_as_inf_not_dropped(res):
 def test_ranking_by_success_then_steps(res):
     order = [(s["setting"]["reward"], s["setting"]["env.success_bonus"]) for s in res["settings"]]
     # B and D tie on final success; B reaches 95 % sooner
-    assert order == [("sparse", "10.0"), ("sparse", "100.0"), ("paper", "10.0"), ("potential", "10.0")]
+    assert order == [("sparse", 10.0), ("sparse", 100.0), ("paper", 10.0), ("potential", 10.0)]
     assert [s["rank"] for s in res["settings"]] == [1, 2, 3, 4]
     assert res["varying"] == ["env.success_bonus", "reward"]
-    assert res["fixed"]["hidden"] == "128x128" and "seed_offset" not in res["fixed"]
+    assert res["fixed"]["hidden"] == "128x128" and res["fixed"]["actor_lr"] == 0.001
+    assert "seed_offset" not in res["fixed"]
+    assert res["settings"][0]["seed_values"] == list(range(8))
     assert res["runs"] == 25
 
 
@@ -260,3 +262,24 @@ def test_bad_inputs_raise_one_line_input_errors(tmp_path, case, needle):
         sweep_report.run(_args(d, "--no-plot", *extra))
     msg = str(e.value)
     assert needle in msg and "\n" not in msg and "allowed" in msg
+
+
+def test_seed_offsets_merge_into_one_setting_and_per_eval_columns_are_not_settings(tmp_path):
+    cols, group, finals, reach, ratios = SETTINGS["A"]
+    first = write_results(tmp_path / "a", {"A": (cols, group, finals[:3], reach[:3], ratios[:3])})
+    second = write_results(tmp_path / "b", {"A": (cols, group, finals[3:], reach[3:], ratios[3:])},
+                           seed_offset=3)
+    with open(first / "results.csv", newline="") as fh:
+        rows = list(csv.reader(fh))
+    header = rows[0] + ["p90_steps_to_target"]
+    with open(second / "results.csv", newline="") as fh:
+        more = list(csv.reader(fh))[1:]
+    for r in more:
+        r[1] = str(int(r[1]) + 3)  # run ids continue
+    body = [r + [str(40 + i)] for i, r in enumerate(rows[1:] + more)]  # changes every row
+    with open(first / "results.csv", "w", newline="") as fh:
+        csv.writer(fh).writerows([header, *body])
+    res = sweep_report.report(first, plot=False, n_resamples=300)
+    assert len(res["settings"]) == 1 and res["settings"][0]["seed_values"] == [0, 1, 2, 3, 4]
+    assert "p90_steps_to_target" not in res["fixed"] and "seed_offset" not in res["fixed"]
+    assert res["settings"][0]["final_success"]["iqm"] == pytest.approx((0.9 + 0.96 + 0.97) / 3)
