@@ -294,12 +294,16 @@ def report(sweep_dir, target: float = 0.95, *, plot: bool = True, n_resamples: i
 
 def _write_summary(path: Path, settings: list[dict]) -> Path:
     varying = list(settings[0]["setting"]) if settings else []
+    # a setting column named like a summary column (e.g. "seeds") is written as setting.<name>
+    name = {c: f"setting.{c}" if c in SUMMARY_FIELDS else c for c in varying}
     with open(path, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=SUMMARY_FIELDS[:2] + varying + SUMMARY_FIELDS[2:])
+        w = csv.DictWriter(fh, fieldnames=SUMMARY_FIELDS[:2] + [name[c] for c in varying]
+                           + SUMMARY_FIELDS[2:])
         w.writeheader()
         for s in settings:
             fs, st = s["final_success"], s["steps_to_target"]
-            w.writerow({"rank": s["rank"], "setting": s["label"], **s["setting"], "group": s["group"],
+            w.writerow({"rank": s["rank"], "setting": s["label"],
+                        **{name[c]: v for c, v in s["setting"].items()}, "group": s["group"],
                         "seeds": s["seeds"], "final_success_iqm": fs["iqm"],
                         "final_success_ci_low": fs["ci"][0], "final_success_ci_high": fs["ci"][1],
                         "steps_to_target_iqm": st["iqm"], "steps_to_target_ci_low": st["ci"][0],
