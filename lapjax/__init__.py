@@ -21,8 +21,8 @@ _EXPORTS = {
     "validate": "lapjax.planner",
     "LaparoscopeEnv": "lapjax.env",
     "EnvParams": "lapjax.env",
-    "make_train": "lapjax.training",
-    "TrainConfig": "lapjax.training",
+    "make_train": "lapjax.program",
+    "TrainConfig": "lapjax.program",
 }
 
 __all__ = sorted(_EXPORTS) + ["__version__"]

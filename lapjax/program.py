@@ -1,0 +1,517 @@
+"""The pure training program: ``make_train(config, env)`` -> init / chunk / evaluate.
+
+Nothing here touches files, prints or knows about devices: the host driver
+(:mod:`lapjax.driver`) places the arrays, runs the chunks and writes the run directory
+(:mod:`lapjax.rundir`).  This module also turns a flat *setting* (:mod:`lapjax.presets`)
+into the static ``TrainConfig``, the batched ``HParams`` and the exact ``Budget``, and
+caches the jitted vmapped programs per static choice.
+
+PureJaxRL's closure-over-config pattern.  ``TrainConfig`` holds the static (structural)
+choices; ``HParams`` holds every numeric hyperparameter as an array leaf (rejax style),
+including the environment's ``EnvParams`` (reward weights, ...), so
+``jax.jit(jax.vmap(chunk, in_axes=(0, 0, None)))`` trains a whole batch of seeds *and*
+hyperparameter settings as one compiled program.
+
+One *iteration* of a chunk: every one of the ``num_envs`` parallel envs of a run takes one
+step with the behaviour policy, the ``num_envs`` transitions go into the replay buffer,
+and -- every ``update_every`` iterations once ``warmup_steps`` env steps were collected --
+``updates_per_iter`` gradient updates follow.  A chunk is ``chunk_iters`` iterations in
+one ``lax.scan``; it returns the per-iteration episode ends (total reward, steps, success)
+and losses, which the host driver turns into ``metrics.csv`` and the progress bar.
+
+Termination vs truncation: the env does not auto-reset; this loop stores the transition
+with the env's own terminal observation and ``discount_mask = 1 - (done and not
+truncation)``, i.e. it bootstraps through the 600-step limit and not through a completed
+task, and only then resets the finished envs (a fresh lesion from a fresh key).
+
+Warm-up and update schedule depend only on the (unbatched) iteration index, so they are
+real ``lax.cond`` branches, not vmapped selects: skipped updates cost nothing.
+
+Episode counter for the epsilon schedule: episodes completed by all envs of a run.
+
+Schedules over the run: ``progress = i / (horizon - 1)`` of the (unbatched) iteration
+index, ``horizon = HParams.horizon`` the run's whole budget in iterations (data, not part
+of the compiled program, so a program cached for one budget schedules another correctly),
+scales both learning rates by ``cosine_scale(progress, lr_final)`` and the Gaussian
+/ OU exploration std by ``linear_scale(progress, noise_final)``; both fractions are
+``HParams`` leaves (1 = constant, the paper), so they can be swept.  With
+``exploration = "ou"`` every env carries a unit-variance AR(1) noise state
+(``TrainState.noise``), redrawn from its stationary law when its episode ends.
+
+Resets and the lesion pool (``task_pool``): a reset of LaparoscopeEnv runs the planner
+(a few hundred azimuths plus redraws of infeasible lesions), ~40x the cost of a step,
+and under ``vmap`` every env would pay it on every step.  With ``task_pool = P > 0`` a
+chunk starts by planning P fresh lesions (``env.sample_task`` from a key split off the
+run's key) and a finished env restarts on a uniformly drawn lesion of that pool with
+fresh initial joints uniform in ``[init_low, init_high]^3`` (``env.task_state``) --
+the same lesion and joint distributions as ``env.reset_fn``; lesions are reused a few
+times within one chunk and the pool is new every chunk.  ``task_pool = 0`` calls
+``env.reset_fn`` (used for envs that lack ``sample_task``/``task_state``).
+Evaluation always uses ``env.reset_fn`` on its own lesion keys.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from lapjax.agents.ddpg import (
+    DDPG,
+    AgentState,
+    cosine_scale,
+    linear_scale,
+    ou_step,
+    NetworkSpec,
+    Transition,
+    UpdateHParams,
+    explore,
+    linear_epsilon,
+)
+from lapjax.agents import her
+from lapjax.agents.replay import make_buffer
+from lapjax.evaluation import (
+    EvalOut,
+    _where_tree,
+    evaluate_policy,
+    min_steps_fn,
+)
+
+Array = jax.Array
+PyTree = Any
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Static choices (network shape, buffer, schedule); hashable."""
+
+    network: NetworkSpec = NetworkSpec()
+    exploration: str = "eps"  # "eps" | "gaussian" | "ou"
+    num_envs: int = 1
+    batch_size: int = 16
+    buffer_size: int = 60_000
+    replay: str = "brax"  # "brax" | "ring" | "her" (hindsight relabeling, lapjax.agents.her)
+    updates_per_iter: int = 1
+    update_every: int = 1
+    warmup_steps: int = 16
+    chunk_iters: int = 1000
+    n_chunks: int = 1
+    task_pool: int = 0  # >0: reset from a per-chunk pool of this many planned lesions
+
+    def __post_init__(self):
+        for name in ("num_envs", "batch_size", "buffer_size", "updates_per_iter",
+                     "update_every", "chunk_iters", "n_chunks"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: got {getattr(self, name)}, allowed >= 1")
+        if self.warmup_steps < 0:
+            raise ValueError(f"warmup_steps: got {self.warmup_steps}, allowed >= 0")
+        if self.buffer_size < self.num_envs:
+            raise ValueError(
+                f"buffer_size: got {self.buffer_size}, must be >= num_envs ({self.num_envs})"
+            )
+        if self.replay not in ("brax", "ring", "her"):
+            raise ValueError(f"replay: got {self.replay!r}, allowed 'brax', 'ring' or 'her'")
+        if self.exploration not in ("eps", "gaussian", "ou"):
+            raise ValueError(
+                f"exploration: got {self.exploration!r}, allowed 'eps', 'gaussian' or 'ou'"
+            )
+
+    @property
+    def total_iters(self) -> int:
+        return self.chunk_iters * self.n_chunks
+
+    @property
+    def steps_per_chunk(self) -> int:
+        return self.chunk_iters * self.num_envs
+
+
+@struct.dataclass
+class HParams:
+    """Numeric hyperparameters: every leaf may carry a vmapped batch axis."""
+
+    update: UpdateHParams
+    eps_start: Array
+    eps_end: Array
+    eps_decay_episodes: Array
+    noise_std: Array
+    lr_final: Array  # learning rates anneal (cosine) to this fraction at the last iteration
+    noise_final: Array  # Gaussian exploration std anneals (linearly) to this fraction
+    ou_theta: Array  # mean reversion of the "ou" exploration noise (1 = white)
+    horizon: Array  # iterations of the whole run (TrainConfig.total_iters): schedules' length
+    env: PyTree  # the environment's EnvParams
+    her_ratio: Array  # replay "her": probability that a sampled transition is relabeled
+
+
+@struct.dataclass
+class TrainState:
+    """Full training state of one run (checkpointed as is)."""
+
+    agent: AgentState
+    buffer: PyTree
+    env_state: PyTree  # brax State, leading axis num_envs
+    ep_return: Array  # (num_envs,)
+    ep_steps: Array  # (num_envs,) int32
+    noise: Array  # (num_envs, action_size) unit-variance "ou" exploration state (else unused)
+    episodes: Array  # () int32, completed episodes (all envs)
+    env_steps: Array  # () int32
+    updates: Array  # () int32
+    key: Array
+
+
+class ChunkOut(NamedTuple):
+    """Per-iteration outputs of a chunk (leading axis: iteration)."""
+
+    done: Array  # (iters, num_envs) bool: an episode ended at this step
+    ep_return: Array  # (iters, num_envs) total reward of the ended episode
+    ep_steps: Array  # (iters, num_envs) its length
+    success: Array  # (iters, num_envs) its success flag
+    critic_loss: Array  # (iters,) mean TD loss of this iteration's updates (0: none)
+    actor_loss: Array  # (iters,)
+    q: Array  # (iters,)
+    epsilon: Array  # (iters,)
+
+
+
+
+
+class Trainer(NamedTuple):
+    init: Any
+    chunk: Any
+    evaluate: Any
+    agent: DDPG
+    config: TrainConfig
+
+
+def make_train(config: TrainConfig, env) -> Trainer:
+    """Closures over ``config`` and ``env``: ``init(key, hp)``, ``chunk(ts, hp,
+    start_iter)``, ``evaluate(actor_vars, hp, lesion_keys, episode_length)``."""
+    cfg = config
+    agent = DDPG(env.observation_size, env.action_size, cfg.network)
+    n = cfg.num_envs
+    dummy = Transition(
+        obs=jnp.zeros((env.observation_size,), jnp.float32),
+        action=jnp.zeros((env.action_size,), jnp.float32),
+        reward=jnp.zeros((), jnp.float32),
+        next_obs=jnp.zeros((env.observation_size,), jnp.float32),
+        discount_mask=jnp.zeros((), jnp.float32),
+    )
+    use_her = cfg.replay == "her"
+    if use_her:
+        if not all(hasattr(env, a) for a in ("goal_transition", "achieved_goal", "goal_size")):
+            raise ValueError("replay 'her' needs an env with goal_transition / achieved_goal")
+        if not getattr(env, "episode_length", None):
+            raise ValueError("replay 'her' needs an env that keeps its own episode_length")
+        buffer = her.HERReplay(cfg.buffer_size, n, her.dummy_row(env, env.params),
+                               env.goal_size, cfg.batch_size, env.episode_length)
+    else:
+        buffer = make_buffer(cfg.replay, cfg.buffer_size, dummy, cfg.batch_size)
+    v_reset = jax.vmap(env.reset_fn, in_axes=(None, 0))
+    v_step = jax.vmap(env.step_fn, in_axes=(None, 0, 0))
+    get_min_steps = min_steps_fn(env)
+
+    def init(key: Array, hp: HParams) -> TrainState:
+        k_agent, k_buf, k_env, k_noise, key = jax.random.split(key, 5)
+        return TrainState(
+            agent=agent.init(k_agent, hp.update),
+            buffer=buffer.init(k_buf),
+            env_state=v_reset(hp.env, jax.random.split(k_env, n)),
+            ep_return=jnp.zeros((n,), jnp.float32),
+            ep_steps=jnp.zeros((n,), jnp.int32),
+            noise=jax.random.normal(k_noise, (n, env.action_size), jnp.float32),
+            episodes=jnp.zeros((), jnp.int32),
+            env_steps=jnp.zeros((), jnp.int32),
+            updates=jnp.zeros((), jnp.int32),
+            key=key,
+        )
+
+    def _progress(i: Array, hp: HParams) -> Array:
+        return i.astype(jnp.float32) / jnp.maximum(hp.horizon - 1.0, 1.0)
+
+    def _update_phase(ts: TrainState, hp: HParams, i: Array, key: Array):
+        lr_scale = cosine_scale(_progress(i, hp), hp.lr_final)
+        upd = hp.update.replace(actor_lr=hp.update.actor_lr * lr_scale,
+                                critic_lr=hp.update.critic_lr * lr_scale)
+
+        def one(carry, j):
+            agent_state, buf = carry
+            if use_her:
+                buf, sample = buffer.sample(buf, hp.her_ratio)
+                batch = her.transitions(env, hp.env, sample)
+            else:
+                buf, batch = buffer.sample_internal(buf)
+            phase = i // cfg.update_every
+            do_actor = ((phase * cfg.updates_per_iter + j) % cfg.network.policy_delay) == 0
+            if cfg.network.policy_delay == 1:
+                do_actor = True
+            agent_state, info = agent.update(
+                agent_state, batch, upd, jax.random.fold_in(key, j), do_actor
+            )
+            return (agent_state, buf), info
+
+        (agent_state, buf), infos = jax.lax.scan(
+            one, (ts.agent, ts.buffer), jnp.arange(cfg.updates_per_iter)
+        )
+        ts = ts.replace(agent=agent_state, buffer=buf,
+                        updates=ts.updates + cfg.updates_per_iter)
+        return ts, jax.tree.map(jnp.mean, infos)
+
+    def _no_update(ts, hp, i, key):
+        z = jnp.zeros((), jnp.float32)
+        return ts, {"actor_loss": z, "critic_loss": z, "q": z}
+
+    use_pool = cfg.task_pool > 0
+    if use_pool and not (hasattr(env, "sample_task") and hasattr(env, "task_state")):
+        raise ValueError("task_pool > 0 needs an env with sample_task and task_state")
+
+    def _fresh_states(hp: HParams, pool, key):
+        if not use_pool:
+            return v_reset(hp.env, jax.random.split(key, n))
+        k_idx, k_q = jax.random.split(key)
+        idx = jax.random.randint(k_idx, (n,), 0, cfg.task_pool)
+        tasks = jax.tree.map(lambda x: x[idx], pool)
+        q0 = jax.random.uniform(k_q, (n, env.action_size), jnp.float32,
+                                hp.env.init_low, hp.env.init_high)
+        return jax.vmap(env.task_state, in_axes=(None, 0, 0))(hp.env, tasks, q0)
+
+    def _iteration(ts: TrainState, i: Array, hp: HParams, pool):
+        key, k_act, k_reset, k_upd = jax.random.split(ts.key, 4)
+        obs = ts.env_state.obs
+        mu = agent.policy(ts.agent.actor, obs)
+        eps = linear_epsilon(ts.episodes.astype(jnp.float32), hp.eps_start, hp.eps_end,
+                             hp.eps_decay_episodes)
+        noise_std = hp.noise_std * linear_scale(_progress(i, hp), hp.noise_final)
+        noise = ts.noise
+        if cfg.exploration == "ou":
+            k_act, k_ou = jax.random.split(k_act)
+            noise = ou_step(noise, k_ou, hp.ou_theta)
+        action = explore(mu, k_act, cfg.exploration, eps, noise_std, noise)
+        warm = i * n < cfg.warmup_steps  # unbatched: iteration index only
+        if cfg.warmup_steps > 0:
+            rand = jax.random.uniform(jax.random.fold_in(k_act, 1), action.shape,
+                                      minval=-1.0, maxval=1.0)
+            action = jnp.where(warm, rand, action)
+
+        nxt = v_step(hp.env, ts.env_state, action)
+        done = nxt.done > 0.5
+        truncated = nxt.info["truncation"] > 0.5
+        terminal = jnp.logical_and(done, jnp.logical_not(truncated))
+        if use_her:  # the env recomputes obs/reward at sampling time (lapjax.agents.her)
+            rows = her.HERRow(mech=ts.env_state.pipeline_state, action=action)
+            achieved = jax.vmap(env.achieved_goal)(nxt.pipeline_state)
+            buf = buffer.insert(ts.buffer, rows, achieved, nxt.done)
+        else:
+            buf = buffer.insert_internal(ts.buffer, Transition(
+                obs=obs,
+                action=action,
+                reward=nxt.reward.astype(jnp.float32),
+                next_obs=nxt.obs,
+                discount_mask=1.0 - terminal.astype(jnp.float32),
+            ))
+
+        ep_return = ts.ep_return + nxt.reward
+        ep_steps = ts.ep_steps + 1
+        success = nxt.info["success"] > 0.5
+        fresh = _fresh_states(hp, pool, k_reset)
+        env_state = _where_tree(done, fresh, nxt)
+        ts = ts.replace(
+            buffer=buf,
+            env_state=env_state,
+            ep_return=jnp.where(done, 0.0, ep_return),
+            ep_steps=jnp.where(done, 0, ep_steps),
+            noise=noise if cfg.exploration != "ou" else jnp.where(
+                done[:, None], jax.random.normal(jax.random.fold_in(k_reset, 7), noise.shape),
+                noise),
+            episodes=ts.episodes + jnp.sum(done).astype(jnp.int32),
+            env_steps=ts.env_steps + n,
+            key=key,
+        )
+        learn = jnp.logical_and((i + 1) % cfg.update_every == 0,
+                                (i + 1) * n >= cfg.warmup_steps)
+        ts, info = jax.lax.cond(learn, _update_phase, _no_update, ts, hp, i, k_upd)
+        out = ChunkOut(done, ep_return, ep_steps, success,
+                       info["critic_loss"], info["actor_loss"], info["q"], eps)
+        return ts, out
+
+    def chunk(ts: TrainState, hp: HParams, start_iter: Array):
+        """``cfg.chunk_iters`` iterations from iteration index ``start_iter`` (unbatched)."""
+        iters = start_iter + jnp.arange(cfg.chunk_iters, dtype=jnp.int32)
+        pool = None
+        if use_pool:
+            key, k_pool = jax.random.split(ts.key)
+            ts = ts.replace(key=key)
+            pool = jax.vmap(env.sample_task, in_axes=(None, 0))(
+                hp.env, jax.random.split(k_pool, cfg.task_pool))
+        return jax.lax.scan(lambda t, i: _iteration(t, i, hp, pool), ts, iters)
+
+    def evaluate(actor_vars: PyTree, hp: HParams, lesion_keys: Array,
+                 episode_length: int) -> EvalOut:
+        """Deterministic policy (BN eval mode, no noise) from each lesion key's reset."""
+        return evaluate_policy(env, hp.env, lambda s: agent.policy(actor_vars, s.obs),
+                               lesion_keys, episode_length, get_min_steps)
+
+    return Trainer(init, chunk, evaluate, agent, cfg)
+
+
+def replace_config(cfg: TrainConfig, **kw) -> TrainConfig:
+    return dataclasses.replace(cfg, **kw)
+
+
+# =========================================================================== settings -> program
+# Building configs, hyperparameters and compiled programs from a flat setting (host side,
+# nothing traced); the programs themselves are the pure functions above.
+
+
+def build_env(settings: dict):
+    """LaparoscopeEnv from a setting's static env keys."""
+    from lapjax.env import LaparoscopeEnv
+
+    return LaparoscopeEnv(descriptor=settings["descriptor"], reward=settings["reward"],
+                          episode_length=int(settings["episode_length"]))
+
+
+class Budget(NamedTuple):
+    """A run's exact budget in iterations (one iteration = one env step of every env).
+
+    ``total_iters = ceil(total_steps / num_envs)``: the run trains ``total_steps`` env
+    steps, rounded up by less than one vector step.  The chunks are ``chunk_iters =
+    max(1, chunk_steps // num_envs)`` iterations each, except the last, which has
+    ``last_iters`` (<= chunk_iters) -- a second compiled chunk program when it is shorter
+    (:func:`chunk_program`, compiled once per length through the program cache)."""
+
+    chunk_iters: int
+    n_chunks: int
+    last_iters: int
+    total_iters: int
+    env_steps: int  # total_iters * num_envs
+
+    def iters_of(self, c: int) -> int:
+        return self.last_iters if c == self.n_chunks - 1 else self.chunk_iters
+
+
+def budget(settings: dict) -> Budget:
+    n = settings["num_envs"]
+    chunk_iters = max(1, settings["chunk_steps"] // n)
+    total_iters = max(1, -(-settings["total_steps"] // n))
+    n_chunks = -(-total_iters // chunk_iters)
+    return Budget(chunk_iters, n_chunks, total_iters - (n_chunks - 1) * chunk_iters,
+                  total_iters, total_iters * n)
+
+
+def build_config(settings: dict) -> TrainConfig:
+    """The static TrainConfig of a (validated) setting: chunks of ``chunk_iters =
+    chunk_steps // num_envs`` iterations, ``n_chunks`` of them.  The exact budget (a
+    shorter last chunk) is :func:`budget`; ``TrainConfig.total_iters`` is an upper bound."""
+    b = budget(settings)
+    n, chunk_iters, n_chunks = settings["num_envs"], b.chunk_iters, b.n_chunks
+    spec = NetworkSpec(hidden=tuple(settings["hidden"]), action_layer=settings["action_layer"],
+                       batch_norm=settings["batch_norm"], init=settings["init"],
+                       td3=settings["td3"], policy_delay=settings["policy_delay"],
+                       layer_norm=settings.get("layer_norm", False))
+    return TrainConfig(
+        network=spec, exploration=settings["exploration"], num_envs=n,
+        batch_size=settings["batch_size"], buffer_size=settings["buffer_size"],
+        replay=settings["replay"], updates_per_iter=settings["updates_per_iter"],
+        update_every=settings["update_every"], warmup_steps=settings["warmup_steps"],
+        chunk_iters=chunk_iters, n_chunks=n_chunks, task_pool=settings.get("task_pool", 0),
+    )
+
+
+_UPDATE_KEYS = ("actor_lr", "critic_lr", "tau", "gamma", "critic_l1", "critic_l2", "actor_l2",
+                "target_noise", "target_noise_clip")
+
+
+def run_table(settings: dict, grid_pts: list[dict]) -> list[dict]:
+    """One row per vmapped run: grid point values (innermost: seeds
+    ``seed_offset .. seed_offset + S - 1``)."""
+    rows = []
+    first = settings.get("seed_offset", 0)
+    for g, point in enumerate(grid_pts):
+        for seed in range(first, first + settings["seeds"]):
+            rows.append({"run": len(rows), "grid": g, "seed": seed, **point})
+    return rows
+
+
+def build_hparams(settings: dict, env, runs: list[dict]) -> HParams:
+    """Batched HParams (leading axis = run) from the setting and each run's grid point."""
+    def val(run, k):
+        return run.get(k, settings[k])
+
+    f32 = lambda k: jnp.asarray([val(r, k) for r in runs], jnp.float32)  # noqa: E731
+    upd = UpdateHParams(**{k: f32(k) for k in _UPDATE_KEYS})
+    B = len(runs)
+    env_p = jax.tree.map(lambda x: jnp.broadcast_to(x, (B,) + jnp.shape(x)), env.params)
+    fields = {k[4:] for k in settings if k.startswith("env.")}
+    fields |= {k[4:] for r in runs for k in r if isinstance(k, str) and k.startswith("env.")}
+    for fld in sorted(fields):
+        old = getattr(env_p, fld)
+        vals = jnp.asarray([val(r, "env." + fld) for r in runs], old.dtype)
+        env_p = env_p.replace(**{fld: jnp.broadcast_to(
+            vals.reshape((B,) + (1,) * (old.ndim - 1)), old.shape)})
+    return HParams(update=upd, eps_start=f32("eps_start"), eps_end=f32("eps_end"),
+                   eps_decay_episodes=f32("eps_decay_episodes"), noise_std=f32("noise_std"),
+                   lr_final=f32("lr_final"), noise_final=f32("noise_final"),
+                   ou_theta=f32("ou_theta"),
+                   horizon=jnp.full((B,), budget(settings).total_iters, jnp.float32),
+                   env=env_p, her_ratio=f32("her_ratio"))
+
+
+class Program(NamedTuple):
+    """The compiled pieces of a run: jitted vmapped init / chunk / evaluate."""
+
+    trainer: Trainer
+    init: Any
+    chunk: Any
+    evaluate: Any
+
+
+def compile_program(cfg: TrainConfig, env) -> Program:
+    tr = make_train(cfg, env)
+    init = jax.jit(jax.vmap(tr.init))
+    chunk = jax.jit(jax.vmap(tr.chunk, in_axes=(0, 0, None)), donate_argnums=(0,))
+    evaluate = jax.jit(jax.vmap(tr.evaluate, in_axes=(0, 0, None, None)), static_argnums=(3,))
+    return Program(tr, init, chunk, evaluate)
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_program(cfg: TrainConfig, descriptor: str, reward: str, episode_length: int):
+    env = build_env({"descriptor": descriptor, "reward": reward,
+                     "episode_length": episode_length})
+    return env, compile_program(cfg, env)
+
+
+def program_for(settings: dict):
+    """``(env, cfg, program)`` of a setting.  Programs are cached per process on their
+    static choices (not the budget), so another run with the same structure (a resume,
+    ``load_run``, a test) reuses the compiled executables instead of compiling again."""
+    cfg = build_config(settings)
+    # the chunk program does not depend on the budget (number of chunks)
+    env, prog = _cached_program(replace_config(cfg, n_chunks=1), settings["descriptor"],
+                                settings["reward"], int(settings["episode_length"]))
+    return env, cfg, prog
+
+
+def chunk_program(settings: dict, iters: int):
+    """The jitted vmapped chunk of ``iters`` iterations for a setting (the full-length
+    one of :func:`program_for`, or the shorter last chunk of an exact budget); cached
+    like :func:`program_for`, so each length is compiled once per process."""
+    cfg = replace_config(build_config(settings), n_chunks=1, chunk_iters=iters)
+    return _cached_program(cfg, settings["descriptor"], settings["reward"],
+                           int(settings["episode_length"]))[1].chunk
+
+
+def policy_params(state: TrainState, settings: dict) -> PyTree:
+    """The actor variables that evaluation, ``lapjax evaluate`` and ``render`` use:
+    the online actor (``eval_actor = "online"``, default) or its Polyak-averaged
+    target copy (``"target"``, TD3's slowly moving average of the same weights)."""
+    agent = state.agent
+    return agent.target_actor if settings.get("eval_actor", "online") == "target" else agent.actor
+
+
+def run_keys(runs: list[dict]) -> Array:
+    """One PRNG key per run of a run table (``jax.random.PRNGKey(seed)``)."""
+    return jax.vmap(jax.random.PRNGKey)(jnp.asarray([r["seed"] for r in runs], jnp.uint32))
+
