@@ -19,6 +19,12 @@ per-episode bound of :func:`lapjax.task.distance_bound`, so ``D`` is in ``[0, 1]
   with ``Phi(s') = 0`` on termination; with ``gamma = shaping_gamma`` equal to the
   agent's discount (paper 0.9) it leaves optimal policies unchanged.
 * ``"sparse"``: ``success_bonus`` on completion, ``-step_cost`` otherwise (default 0).
+* ``"log"`` (lapjax's own, not the paper's): the ``"paper"`` reward with each distance on a
+  logarithmic scale, ``-w (l(d_f) + l(d_e)) / (2 l(D_max))`` with
+  ``l(d) = log(1 + d / tol)`` and ``tol`` the completion tolerance of that distance, and
+  ``+success_bonus`` on the completing step.  It is in ``[-1, 0]`` like ``"paper"``, but a
+  millimetre near the tolerance weighs as much as a centimetre far away, so the critic can
+  tell 8 mm from 3 mm (under ``"paper"`` the two differ by about 0.005 per step).
 
 Whatever the reward's name, the env subtracts a control-effort term
 ``action_cost * mean(a^2)`` (``a`` the clipped action in ``[-1, 1]^3``) on every step;
@@ -78,7 +84,16 @@ def sparse(params, prev: Measurement, nxt: Measurement, success, terminated) -> 
     return jnp.where(success, params.success_bonus, -params.step_cost)
 
 
+def log_distance(params, prev: Measurement, nxt: Measurement, success, terminated) -> jax.Array:
+    l_f = jnp.log1p(nxt.d_fixed / params.tol_fixed_point)
+    l_e = jnp.log1p(nxt.d_tip / params.tol_tip)
+    scale = jnp.log1p(nxt.distance_norm / jnp.minimum(params.tol_fixed_point, params.tol_tip))
+    shaped = jnp.clip((l_f + l_e) / (2.0 * scale), 0.0, 1.0)
+    return jnp.where(success, params.success_bonus, -params.distance_weight * shaped)
+
+
 register("paper", paper)
 register("tutorial", tutorial)
 register("potential", potential)
 register("sparse", sparse)
+register("log", log_distance)

@@ -88,6 +88,30 @@ def test_rewards_by_hand(success):
         assert got["sparse"] == pytest.approx(-0.01)
         assert got["tutorial"] == pytest.approx(-2 * d1, abs=1e-5)
         assert got["potential"] == pytest.approx(0.9 * (-2 * d1) + 2 * d0, abs=1e-5)
+    # "log": float64 by hand, tolerances 5 mm, q = (0.05, 0, 0)
+    u = np.array([np.cos(0.05), np.sin(0.05)])
+    d_f, d_e = np.linalg.norm(0.59 * u - [0.2, 0.1]), np.linalg.norm(0.69 * u - [0.1, 0.1])
+    d_max = 2 * (R + np.hypot(0.2, 0.1) + 0.1)
+    shaped = (np.log1p(d_f / 0.005) + np.log1p(d_e / 0.005)) / (2 * np.log1p(d_max / 0.005))
+    assert got["log"] == pytest.approx(10.0 if success else -2 * shaped, abs=1e-5)
+
+
+def test_log_reward_resolves_millimetres_near_the_goal():
+    """Under "log" 8 mm vs 3 mm from the goal differ by far more than under "paper", and
+    the reward stays in [-w, 0] and decreases with distance."""
+    p = EnvParams.create()
+    base = measure(_state(), 0.005, 0.005)
+    no = jnp.bool_(False)
+
+    def at(d):
+        m = base.replace(d_fixed=jnp.float32(d), d_tip=jnp.float32(d))
+        return float(rewards.get("log")(p, m, m, no, no)), float(rewards.paper(p, m, m, no, no))
+
+    (log8, pap8), (log3, pap3) = at(0.008), at(0.003)
+    assert log3 - log8 > 10 * (pap3 - pap8) > 0
+    ds = np.linspace(0.0, float(base.distance_norm) / 2, 50)
+    vals = np.array([at(d)[0] for d in ds])
+    assert np.all(np.diff(vals) < 0) and vals[0] == 0.0 and vals.min() >= -1.0
 
 
 def test_paper_reward_is_in_minus_one_zero_for_extreme_poses():
