@@ -1,10 +1,16 @@
-"""Command line: ``lapjax plan | train | evaluate | render | bench | demo``.
+"""Command line: ``lapjax plan | train | evaluate | render | bench | demo | info``.
 
 The CLI is the thin shell around the pure core.  Each subcommand lives in its own
 module under :mod:`lapjax.commands` exposing ``add_arguments(parser)`` and
 ``run(args) -> int``; this file only dispatches.  Bad user input raises
 :class:`lapjax.errors.InputError` (or ``ValueError``) anywhere below; it is turned
 into one line on stderr and exit code 2, never a traceback.
+
+``--matmul-precision {default,high,highest}`` (before or after the command name) sets
+JAX's ``jax_default_matmul_precision`` before any computation; GPUs run float32 matmuls
+in TF32 unless it is ``highest`` (full float32, reproducible on one card).  Unset, JAX's
+own ``JAX_DEFAULT_MATMUL_PRECISION`` environment variable (or JAX's default) holds.
+``lapjax info``, every run's ``summary.json`` and every benchmark's JSON record it.
 """
 
 from __future__ import annotations
@@ -25,6 +31,34 @@ _COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("demo", "the README's main job: small training run, plan, success rate, plot"),
     "info": ("info", "versions, backend, devices, processes and XLA flags in force"),
 }
+
+
+MATMUL_PRECISIONS = ("default", "high", "highest")
+_PRECISION_HELP = ("float32 matmul precision (jax_default_matmul_precision): default | high "
+                   "(TF32 on recent NVIDIA GPUs) | highest (full float32); default: "
+                   "JAX_DEFAULT_MATMUL_PRECISION or JAX's default")
+
+
+def _add_precision(p: argparse.ArgumentParser, top: bool = False) -> None:
+    """``--matmul-precision`` on ``p`` and on every subcommand parser below it.  Below the
+    top it defaults to SUPPRESS, so a subparser leaves the value given before it alone."""
+    p.add_argument("--matmul-precision", choices=MATMUL_PRECISIONS,
+                   default=None if top else argparse.SUPPRESS, help=_PRECISION_HELP)
+    for action in p._actions:  # argparse keeps subparsers as a private action kind
+        if isinstance(action, argparse._SubParsersAction):
+            for sub_p in dict.fromkeys(action.choices.values()):
+                _add_precision(sub_p)
+
+
+def apply_matmul_precision(value: str | None) -> None:
+    """Set JAX's default matmul precision (``None``: leave it as it is)."""
+    if value is None:
+        return
+    if value not in MATMUL_PRECISIONS:
+        raise InputError(f"--matmul-precision: got {value!r}, allowed {', '.join(MATMUL_PRECISIONS)}")
+    import jax
+
+    jax.config.update("jax_default_matmul_precision", value)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -48,6 +82,7 @@ def _build() -> tuple[argparse.ArgumentParser, dict[str, object]]:
         p = sub.add_parser(name, help=help_, description=help_)
         mod.add_arguments(p)
         modules[name] = mod
+    _add_precision(parser, top=True)
     return parser, modules
 
 
@@ -55,6 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     parser, modules = _build()
     args = parser.parse_args(argv)
     try:
+        apply_matmul_precision(getattr(args, "matmul_precision", None))
         return int(modules[args.command].run(args) or 0)
     except (InputError, ValueError) as e:
         print(f"lapjax {args.command}: error: {e}", file=sys.stderr)

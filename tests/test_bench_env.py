@@ -45,6 +45,24 @@ def test_cli_bench_env_json(capsys):
     assert [r["n_envs"] for r in res["ratios"]] == [1, 4]
     assert all(r["max_abs_dq_vs_jax"] < 1e-4 for r in res["rows"] if r["impl"] == "numpy-vec")
     assert "jax scan" in bench_env.format_table(res)
+    dev = res["device"]  # the device record every benchmark JSON carries
+    assert dev["backend"] == jax.default_backend() and dev["count"] == jax.device_count()
+    assert dev["kind"] == jax.devices()[0].device_kind and dev["matmul_precision"]
+
+
+def test_default_sizes_grow_on_an_accelerator():
+    from lapjax.bench import learner, sweep
+
+    assert bench_env.default_sizes("cpu") == (1, 64, 1024, 4096, 16384)
+    for accel in ("gpu", "tpu", "cuda", "rocm"):
+        assert max(bench_env.default_sizes(accel)) == 2 ** 20
+        assert learner.default_seeds(accel) == (1, 8, 32, 128, 512, 1024)
+    assert learner.default_seeds("cpu") == (1, 8, 32)
+    # runs padded to a multiple of the device count: the smallest such multiple
+    for runs in range(1, 40):
+        for k in (1, 2, 3, 4, 8):
+            m = sweep.padded(runs, k)
+            assert m % k == 0 and runs <= m < runs + k
 
 
 def test_cli_bench_env_bad_sizes(capsys):

@@ -12,8 +12,8 @@ from lapjax import training
 from tiny_run import tiny_settings
 
 
-def _json_stdout(*argv: str, timeout: int = 600):
-    env = {**os.environ, "MPLBACKEND": "Agg"}
+def _json_stdout(*argv: str, timeout: int = 600, env_extra: dict | None = None):
+    env = {**os.environ, "MPLBACKEND": "Agg", **(env_extra or {})}
     p = subprocess.run([sys.executable, "-m", "lapjax.cli", *argv], capture_output=True,
                        text=True, timeout=timeout, env=env)
     assert p.returncode == 0, p.stderr[-2000:]
@@ -44,18 +44,32 @@ def test_evaluate_json(tmp_path):
     assert d["n"] == 16 and len(d["runs"]) == 2
 
 
+def _assert_device_record(d, precision="default"):
+    dev = d["device"]
+    assert dev["backend"] == "cpu" and dev["count"] >= 1 and dev["kind"]
+    assert dev["process_count"] == 1 and dev["matmul_precision"] == precision
+
+
 def test_bench_planner_json():
-    d = _json_stdout("bench", "planner", "--sizes", "2", "--ref-lesions", "1", "--repeats", "1",
-                     "--json")
+    d = _json_stdout("--matmul-precision", "highest", "bench", "planner", "--sizes", "2",
+                     "--ref-lesions", "1", "--repeats", "1", "--json")
     assert [r["batch"] for r in d["rows"]][-1] == 2
+    _assert_device_record(d, "highest")
 
 
 def test_bench_env_json():
     d = _json_stdout("bench", "env", "--sizes", "2", "--steps", "3", "--loop-envs", "2",
                      "--numpy-max", "2", "--repeats", "1", "--json")
     assert d["rows"]
+    _assert_device_record(d)
 
 
 def test_bench_learner_json():
-    d = _json_stdout("bench", "learner", "--seeds", "1", "--iters", "1", "--json")
+    # --small: the same code at tiny network / buffer sizes (the full sizes compile for minutes here)
+    d = _json_stdout("bench", "learner", "--small", "--seeds", "1", "--iters", "1",
+                     "--matmul-precision", "high", "--json",
+                     env_extra={"JAX_DISABLE_MOST_OPTIMIZATIONS": "1"})  # JSON, not speed
     assert {c["network"] for c in d["cases"]} == {"paper", "fast"} and d["replay_insert"]
+    assert all(c["env_steps_per_s"] > 0 and c["updates_per_s"] > 0 for c in d["cases"])
+    assert d["skipped_for_time"] == []
+    _assert_device_record(d, "high")

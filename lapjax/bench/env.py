@@ -1,7 +1,8 @@
 """``lapjax bench env``: environment steps per second, three implementations, one run.
 
 (a) ``jax``: the jitted :class:`lapjax.env.LaparoscopeEnv` step, vmapped over N envs
-    and iterated ``--steps`` times inside one ``lax.scan`` (N = 1, 64, 1024, 4096, 16384);
+    and iterated ``--steps`` times inside one ``lax.scan`` (N = 1, 64, 1024, 4096, 16384
+    on a CPU; 1, 64, 1024, 16384, 131072, 1048576 on an accelerator: :func:`default_sizes`);
 (b) ``numpy-vec``: the same step (joint update, FK, distances, hold counter,
     completion/truncation, ``paper`` reward, ``paper20`` observation) written as
     NumPy array code over the N envs, one Python iteration per step;
@@ -9,7 +10,9 @@
     the style of the pyglet arm tutorial the paper's env descends from, looped over
     the envs one by one (its rate hardly depends on N, so it runs ``--loop-envs`` envs).
 
-All three step the same tasks (reset once by the jax env, not timed) with the same fixed
+All three step the same tasks (reset once by the jax env, not timed; beyond
+``RESET_MAX`` envs the first ``RESET_MAX`` planned tasks are repeated, since a planned
+reset of a million lesions at once would only measure the planner's memory) with the same fixed
 per-env actions, and the NumPy versions are checked against the jax result (max
 joint difference after the run).  Reset is not timed.  Rates are env steps per second
 (N x steps / wall time, best of ``--repeats``); ratios compare (a) with (b) at equal N
@@ -29,11 +32,19 @@ import numpy as np
 from lapjax.errors import InputError
 
 DEFAULT_SIZES = (1, 64, 1024, 4096, 16384)
+ACCELERATOR_SIZES = (1, 64, 1024, 16384, 131072, 1048576)
+RESET_MAX = 16384
+
+
+def default_sizes(backend: str) -> tuple[int, ...]:
+    """The env counts measured by default on a backend ("cpu", "gpu", "tpu")."""
+    return DEFAULT_SIZES if backend == "cpu" else ACCELERATOR_SIZES
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--sizes", default=",".join(map(str, DEFAULT_SIZES)),
-                   help="comma-separated env counts (default 1,64,1024,4096,16384)")
+    p.add_argument("--sizes", default=None,
+                   help="comma-separated env counts (default 1,64,1024,4096,16384 on a CPU, "
+                        "1,64,1024,16384,131072,1048576 on an accelerator)")
     p.add_argument("--steps", type=int, default=200, help="steps per timed scan / loop (default 200)")
     p.add_argument("--loop-envs", type=int, default=64, help="envs for the per-env Python loop (default 64)")
     p.add_argument("--numpy-max", type=int, default=16384, help="largest N for numpy-vec (default 16384)")
@@ -192,7 +203,12 @@ def measure(sizes, steps, loop_envs, numpy_max, repeats, log=None):
         return run
 
     n_all = max(max(sizes), loop_envs)
-    states_all = jax.block_until_ready(reset_b(params, jax.random.split(jax.random.PRNGKey(0), n_all)))
+    n_reset = min(n_all, RESET_MAX)
+    states_all = reset_b(params, jax.random.split(jax.random.PRNGKey(0), n_reset))
+    if n_all > n_reset:  # repeat the planned tasks (the step's cost does not depend on them)
+        idx = jnp.arange(n_all) % n_reset
+        states_all = jax.tree.map(lambda x: x[idx], states_all)
+    states_all = jax.block_until_ready(states_all)
     actions_all = jax.random.uniform(jax.random.PRNGKey(1), (n_all, 3), jnp.float32, -1.0, 1.0)
     for n in sorted(set(sizes) | {loop_envs}):
         states = jax.tree.map(lambda x: x[:n], states_all)
@@ -251,10 +267,11 @@ def measure(sizes, steps, loop_envs, numpy_max, repeats, log=None):
         v = rate.get(("numpy-vec", n))
         ratios.append({"n_envs": n, "jax_over_numpy_vec": (j / v) if v else None,
                        "jax_over_python_loop": (j / loop_rate) if loop_rate else None})
+    from lapjax.commands.info import device_record
+
     return {
         "benchmark": "env",
-        "device": str(jax.devices()[0]),
-        "backend": jax.default_backend(),
+        "device": device_record(),
         "platform": platform.platform(),
         "python": sys.version.split()[0],
         "jax": jax.__version__,
@@ -266,9 +283,11 @@ def measure(sizes, steps, loop_envs, numpy_max, repeats, log=None):
 
 
 def format_table(res) -> str:
+    from lapjax.commands.info import device_label
+
     rate = {(r["impl"], r["n_envs"]): r["steps_per_s"] for r in res["rows"]}
     loop = [r for r in res["rows"] if r["impl"] == "python-loop"]
-    lines = [f"env steps/s on {res['device']} (jax {res['jax']}, numpy {res['numpy']})",
+    lines = [f"env steps/s on {device_label(res['device'])} (jax {res['jax']}, numpy {res['numpy']})",
              f"{'N envs':>8} {'jax scan':>14} {'numpy-vec':>14} {'jax/numpy':>10} {'jax/loop':>10}"]
     for r in res["ratios"]:
         n = r["n_envs"]
@@ -283,7 +302,10 @@ def format_table(res) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    sizes = _parse_sizes(args.sizes)
+    import jax
+
+    sizes = (_parse_sizes(args.sizes) if args.sizes is not None
+             else list(default_sizes(jax.default_backend())))
     for flag, v in (("--steps", args.steps), ("--loop-envs", args.loop_envs), ("--repeats", args.repeats),
                     ("--numpy-max", args.numpy_max)):
         if v < 1:

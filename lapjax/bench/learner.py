@@ -1,24 +1,72 @@
 """``lapjax bench learner``: env steps/s and gradient updates/s of one vmapped chunk.
 
 For the paper network (900-900-60, BN, batch 16, 1 env per seed) and the fast one
-(the ``fast`` preset's network, batch and env count) at 1, 8 and 32 vmapped seeds, in
-one run on one machine: compile once per (size, seeds), run one warm-up chunk, then
-time ``--iters`` iterations (every iteration: one env step of every env of every seed
-and ``updates_per_iter`` updates per seed).  Also times the two replay buffers' insert
-under vmap (the measurement behind the fast preset's ``replay = "ring"``).
+(the ``fast`` preset's network, batch and env count), for several vmapped seed counts,
+in one run on one machine: compile once per (network, seeds), run one warm-up chunk,
+then time ``--iters`` iterations (every iteration: one env step of every env of every
+seed and ``updates_per_iter`` updates per seed).  Also times the two replay buffers'
+insert under vmap (the measurement behind the fast preset's ``replay = "ring"``).
+
+Seed counts (``--seeds``): 1, 8, 32 on a CPU; 1, 8, 32, 128, 512, 1024 on an
+accelerator (:func:`default_seeds`).  A case that runs out of device memory is recorded
+with its error instead of ending the benchmark; ``--time-limit S`` skips (and lists) the
+cases that would run past S seconds, so a prepared script stays inside its time slice.  ``--small`` shrinks both networks and
+buffers (32-32-8 / 32-32, buffer 4096) so the whole benchmark runs in seconds (tests).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
+
+from lapjax.errors import InputError
+
+CPU_SEEDS = (1, 8, 32)
+ACCELERATOR_SEEDS = (1, 8, 32, 128, 512, 1024)
+NETWORKS = ("paper", "fast")
+SMALL = {"paper": {"hidden": (32, 32, 8), "buffer_size": 4096},
+         "fast": {"hidden": (32, 32), "buffer_size": 4096, "task_pool": 16}}
+
+
+def default_seeds(backend: str) -> tuple[int, ...]:
+    """The vmapped seed counts measured by default on a backend ("cpu", "gpu", "tpu")."""
+    return CPU_SEEDS if backend == "cpu" else ACCELERATOR_SEEDS
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--seeds", default="1,8,32", help="comma-separated vmapped seed counts")
+    p.add_argument("--seeds", default=None,
+                   help="comma-separated vmapped seed counts (default 1,8,32 on a CPU, "
+                        "1,8,32,128,512,1024 on an accelerator)")
+    p.add_argument("--networks", default=",".join(NETWORKS), help="paper,fast (default both)")
     p.add_argument("--iters", type=int, default=20, help="timed iterations per case")
+    p.add_argument("--time-limit", type=float, default=None, metavar="S",
+                   help="skip the remaining cases once S seconds would be passed (a case is "
+                        "predicted to take as long as the previous one); skipped cases are listed")
+    p.add_argument("--small", action="store_true", help="tiny networks and buffers (tests)")
     p.add_argument("--json", action="store_true")
+
+
+def _parse_list(text: str, flag: str, allowed=None) -> list:
+    items = [x.strip() for x in text.split(",") if x.strip()]
+    if allowed is not None:
+        bad = [x for x in items if x not in allowed]
+        if bad or not items:
+            raise InputError(f"{flag}: got {text!r}, allowed a comma-separated subset of "
+                             f"{','.join(allowed)}")
+        return items
+    try:
+        vals = [int(x) for x in items]
+    except ValueError:
+        vals = []
+    if not vals or any(v < 1 for v in vals):
+        raise InputError(f"{flag}: got {text!r}, allowed comma-separated integers >= 1, e.g. 1,8,32")
+    return vals
+
+
+def _is_oom(e: Exception) -> bool:
+    return "RESOURCE_EXHAUSTED" in str(e) or "out of memory" in str(e).lower()
 
 
 def _case(name: str, settings: dict, seeds: int, iters: int) -> dict:
@@ -32,20 +80,26 @@ def _case(name: str, settings: dict, seeds: int, iters: int) -> dict:
     env, cfg, prog = training.program_for(s)
     runs = training.run_table(s, [{}])
     hp = training.build_hparams(s, env, runs)
-    t0 = time.time()
-    st = prog.init(training._run_keys(runs), hp)
-    st, out = prog.chunk(st, hp, jnp.int32(0))
-    jax.block_until_ready(out)
-    compile_s = time.time() - t0
-    t0 = time.time()
-    st, out = prog.chunk(st, hp, jnp.int32(cfg.chunk_iters))
-    jax.block_until_ready(out)
-    dt = time.time() - t0
+    row = {"network": name, "hidden": list(cfg.network.hidden), "batch": cfg.batch_size,
+           "num_envs": cfg.num_envs, "buffer_size": cfg.buffer_size, "seeds": seeds}
+    try:
+        t0 = time.time()
+        st = prog.init(training._run_keys(runs), hp)
+        st, out = prog.chunk(st, hp, jnp.int32(0))
+        jax.block_until_ready(out)
+        compile_s = time.time() - t0
+        t0 = time.time()
+        st, out = prog.chunk(st, hp, jnp.int32(cfg.chunk_iters))
+        jax.block_until_ready(out)
+        dt = time.time() - t0
+    except Exception as e:  # noqa: BLE001 - only device-memory exhaustion is recorded
+        if not _is_oom(e):
+            raise
+        return {**row, "error": "out of device memory: " + str(e).splitlines()[0][:200]}
     steps = cfg.chunk_iters * cfg.num_envs * seeds
     updates = cfg.chunk_iters * cfg.updates_per_iter * seeds
-    return {"network": name, "hidden": list(cfg.network.hidden), "batch": cfg.batch_size,
-            "num_envs": cfg.num_envs, "seeds": seeds, "env_steps_per_s": steps / dt,
-            "updates_per_s": updates / dt, "first_chunk_s": compile_s, "timed_s": dt}
+    return {**row, "env_steps_per_s": steps / dt, "updates_per_s": updates / dt,
+            "first_chunk_s": compile_s, "timed_s": dt}
 
 
 def _replay_case(kind: str, seeds: int, size: int = 200_000, n: int = 16) -> dict:
@@ -69,33 +123,57 @@ def _replay_case(kind: str, seeds: int, size: int = 200_000, n: int = 16) -> dic
     return {"replay": kind, "seeds": seeds, "capacity": size, "insert_ms": (time.time() - t0) / 50 * 1e3}
 
 
+def format_row(r: dict) -> str:
+    head = (f"{r['network']:>6} {str(tuple(r['hidden'])):>16} batch {r['batch']:>4} "
+            f"envs {r['num_envs']:>3} seeds {r['seeds']:>5}: ")
+    if "error" in r:
+        return head + r["error"]
+    return head + (f"{r['env_steps_per_s']:>10.0f} env steps/s {r['updates_per_s']:>9.0f} "
+                   f"updates/s  (first chunk incl. compile {r['first_chunk_s']:.1f} s)")
+
+
 def run(args) -> int:
     import jax
 
     from lapjax import presets
-    from lapjax.errors import InputError
+    from lapjax.commands.info import device_label, device_record
 
-    try:
-        seed_list = [int(x) for x in args.seeds.split(",")]
-    except ValueError:
-        raise InputError(f"--seeds: got {args.seeds!r}, allowed e.g. 1,8,32") from None
-    if any(s < 1 for s in seed_list) or args.iters < 1:
-        raise InputError("--seeds and --iters must be >= 1")
-    rows = []
-    for name, base in (("paper", presets.preset("paper")), ("fast", presets.preset("fast"))):
+    backend = jax.default_backend()
+    seed_list = (_parse_list(args.seeds, "--seeds") if args.seeds is not None
+                 else list(default_seeds(backend)))
+    networks = _parse_list(args.networks, "--networks", NETWORKS)
+    if args.iters < 1:
+        raise InputError(f"--iters: got {args.iters}, allowed >= 1")
+    dev = device_record()
+    if not args.json:
+        print(f"learner benchmark on {device_label(dev)}", flush=True)
+    if args.time_limit is not None and args.time_limit <= 0:
+        raise InputError(f"--time-limit: got {args.time_limit}, allowed > 0")
+    rows, skipped = [], []
+    t_start, last = time.time(), 0.0
+    for name in networks:
+        base = presets.preset(name)
+        if args.small:
+            base = presets.apply_overrides(base, SMALL[name])
         for seeds in seed_list:
+            if args.time_limit is not None and time.time() - t_start + last > args.time_limit:
+                skipped.append({"network": name, "seeds": seeds})
+                continue
+            t0 = time.time()
             rows.append(_case(name, base, seeds, args.iters))
-            if not args.json:
-                r = rows[-1]
-                print(f"{r['network']:>6} {str(tuple(r['hidden'])):>16} batch {r['batch']:>4} "
-                      f"envs {r['num_envs']:>3} seeds {r['seeds']:>3}: "
-                      f"{r['env_steps_per_s']:>10.0f} env steps/s {r['updates_per_s']:>9.0f} "
-                      f"updates/s  (first chunk incl. compile {r['first_chunk_s']:.1f} s)", flush=True)
-    replay = [_replay_case(k, s) for k in ("brax", "ring") for s in (1, 8)]
-    res = {"device": str(jax.devices()[0]), "cases": rows, "replay_insert": replay}
+            last = time.time() - t0
+            print(format_row(rows[-1]), file=sys.stderr if args.json else sys.stdout, flush=True)
+    cap = 4096 if args.small else 200_000
+    replay = [_replay_case(k, s, size=cap) for k in ("brax", "ring") for s in (1, 8)]
+    res = {"benchmark": "learner", "device": dev, "small": bool(args.small),
+           "iters": args.iters, "cases": rows, "replay_insert": replay,
+           "skipped_for_time": skipped}
     if args.json:
         print(json.dumps(res, indent=1))
     else:
+        if skipped:
+            print(f"skipped for --time-limit {args.time_limit:g} s: "
+                  + ", ".join(f"{c['network']} x{c['seeds']}" for c in skipped))
         for r in replay:
             print(f"replay {r['replay']:>4} x{r['seeds']} seeds, capacity {r['capacity']}: "
                   f"insert of 16 rows {r['insert_ms']:.2f} ms")

@@ -64,7 +64,9 @@ def run_bench(sizes, ref_lesions: int, repeats: int, seed: int) -> dict:
             rate = n / best
             rows.append({"impl": name, "batch": n, "plans_per_s": rate, "compile_s": compile_s,
                          "speedup": rate / ref_rate})
-    return {"device": str(jax.devices()[0]), "backend": jax.default_backend(), "rows": rows}
+    from lapjax.commands.info import device_record
+
+    return {"benchmark": "planner", "device": device_record(), "rows": rows}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -74,7 +76,9 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(out))
         return 0
-    print(f"planner benchmark on {out['device']} (same run, same machine)")
+    from lapjax.commands.info import device_label
+
+    print(f"planner benchmark on {device_label(out['device'])} (same run, same machine)")
     print(f"{'implementation':36s} {'batch':>8s} {'plans/s':>12s} {'compile s':>10s} {'x ref':>9s}")
     for r in out["rows"]:
         print(f"{r['impl']:36s} {r['batch']:8d} {r['plans_per_s']:12.1f} {r['compile_s']:10.2f} {r['speedup']:9.1f}")

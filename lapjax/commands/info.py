@@ -6,7 +6,8 @@
 What a run's numbers came from: the lapjax, jax, jaxlib, brax, flax, optax and orbax
 versions; the default backend and every device JAX sees (platform, kind, and memory
 where the backend reports it); the process count and index (``jax.distributed``); the
-default matmul precision (GPUs run float32 matmuls in TF32 unless it is "highest") and
+default matmul precision (GPUs run float32 matmuls in TF32 unless it is "highest"; set
+it with ``lapjax --matmul-precision`` or ``JAX_DEFAULT_MATMUL_PRECISION``) and
 the ``XLA_FLAGS`` / ``JAX_*`` environment in force.
 """
 
@@ -57,19 +58,36 @@ def collect() -> dict:
         "devices": devices,
         "process_count": jax.process_count(),
         "process_index": jax.process_index(),
-        "matmul_precision": str(jax.config.jax_default_matmul_precision or "default"),
+        "matmul_precision": matmul_precision(),
         "env": {k: v for k, v in sorted(os.environ.items())
                 if k == "XLA_FLAGS" or k.startswith("JAX_")},
     }
 
 
+def matmul_precision() -> str:
+    """The default matmul precision in force: "default", "high", "highest" (or another
+    value of ``jax_default_matmul_precision``); "default" when none was set."""
+    import jax
+
+    return str(jax.config.jax_default_matmul_precision or "default")
+
+
 def device_record() -> dict:
-    """The short device record every benchmark JSON and summary.json carries."""
+    """The short device record every benchmark JSON and summary.json carries: backend,
+    device kind and count, process count, and the matmul precision the numbers used."""
     import jax
 
     d = jax.devices()[0]
     return {"backend": jax.default_backend(), "kind": d.device_kind,
-            "count": jax.device_count(), "process_count": jax.process_count()}
+            "count": jax.device_count(), "process_count": jax.process_count(),
+            "matmul_precision": matmul_precision()}
+
+
+def device_label(rec: dict) -> str:
+    """One line for a table heading, e.g. ``gpu: 1 x NVIDIA H100 80GB HBM3, matmul highest``."""
+    procs = f", {rec['process_count']} processes" if rec.get("process_count", 1) > 1 else ""
+    return (f"{rec['backend']}: {rec['count']} x {rec['kind']}{procs}, "
+            f"matmul precision {rec.get('matmul_precision', 'default')}")
 
 
 def run(args) -> int:
@@ -85,6 +103,11 @@ def run(args) -> int:
     for d in info["devices"]:
         mem = f"  {d['memory_bytes'] / 2**30:.1f} GiB" if "memory_bytes" in d else ""
         print(f"device    {d['id']}: {d['platform']} {d['kind']}{mem}")
-    print(f"matmul    precision {info['matmul_precision']}")
+    prec = info["matmul_precision"]
+    note = {"gpu": " (float32 matmuls in TF32 on Ampere and newer cards; 'highest' for full float32)",
+            "tpu": " (float32 matmuls in bfloat16 passes; 'highest' for full float32)"}
+    print(f"matmul    precision {prec}"
+          + (note.get(info["backend"], "") if prec != "highest" else "")
+          + "  [lapjax --matmul-precision / JAX_DEFAULT_MATMUL_PRECISION]")
     print("env       " + (" ".join(f"{k}={val}" for k, val in info["env"].items()) or "(none)"))
     return 0
