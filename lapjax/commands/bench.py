@@ -1,4 +1,4 @@
-"""``lapjax bench planner|env|learner|sample-efficiency``: dispatch to :mod:`lapjax.bench` modules."""
+"""``lapjax bench planner|env|learner|sweep|sample-efficiency``: dispatch to :mod:`lapjax.bench` modules."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ import importlib
 _BENCHES = {
     "planner": "jitted vmapped planner vs float64 NumPy/SciPy reference",
     "env": "env steps/s: jitted vmapped env vs NumPy vectorised vs per-env loop",
-    "learner": "DDPG env steps/s and updates/s for 1, 8, 32 vmapped seeds",
+    "learner": "DDPG env steps/s and updates/s for 1-32 (CPU) or 1-1024 vmapped seeds",
+    "sweep": "a sweep's env steps/s and updates/s for 1-128 vmapped runs on 1, 2, 4 devices",
     "sample-efficiency": "env steps and updates each method needs to reach 90 / 95 % success",
 }
 
