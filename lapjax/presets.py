@@ -134,6 +134,7 @@ FAST: dict = {
 
 EFFICIENT: dict = {
     **FAST,
+    "reward": "log",  # the paper reward on a log-distance scale (lapjax.rewards)
     "replay": "her",
     "her_ratio": 0.8,
     "layer_norm": True,

@@ -25,9 +25,9 @@ How it counts (what a paper needs):
 Methods (``--methods``, comma-separated; default all):
 
 * ``efficient`` -- the ``efficient`` preset (TD3 + hindsight relabeling + LayerNorm
-  critics at an update-to-data ratio of 1/2); its ablations ``efficient-no-her``,
-  ``efficient-no-layernorm``, ``efficient-utd-1/16`` (fast's ratio) each change one
-  thing;
+  critics at an update-to-data ratio of 1, the ``"log"`` reward); its ablations
+  ``efficient-paper-reward``, ``efficient-no-her``, ``efficient-no-layernorm``,
+  ``efficient-utd-1/16`` (fast's ratio) each change one thing;
 * ``fast`` -- the ``fast`` preset (its own 800k budget unless ``--budget-of``);
 * ``paper-d2`` / ``paper-d1`` -- the paper's DDPG (docs/MODEL.md §7) with descriptor two
   (``paper20``) / one (``joints``), for ``--budget`` env steps per seed (the paper's
@@ -60,6 +60,7 @@ from lapjax.errors import InputError
 
 # one change each against the efficient preset
 ABLATIONS = {
+    "efficient-paper-reward": {"reward": "paper"},
     "efficient-no-her": {"replay": "ring", "her_ratio": 0.0},
     "efficient-no-layernorm": {"layer_norm": False},
     "efficient-utd-1/16": {"updates_per_iter": 1},
