@@ -344,8 +344,8 @@ def format_table(res: dict) -> str:
     head = [f"{res['runs']} runs, {len(res['settings'])} setting(s); IQM over seeds, stratified-bootstrap "
             f"{pct}% CIs ({res['n_resamples']} resamples); a seed that never reached the target counts as inf"]
     if res["fixed"]:
-        head.append("fixed: " + ", ".join(f"{k}={v}" for k, v in res["fixed"].items()
-                                          if k not in ("seeds",)))
+        head.append(f"{len(res['fixed'])} setting columns are equal in every run (JSON: 'fixed'); "
+                    f"settings differ in: {', '.join(res['varying']) or 'nothing'}")
     return "\n".join(head + lines)
 
 
