@@ -438,7 +438,7 @@ def run_table(settings: dict, grid_pts: list[dict]) -> list[dict]:
 def build_hparams(settings: dict, env, runs: list[dict]) -> HParams:
     """Batched HParams (leading axis = run) from the setting and each run's grid point."""
     def val(run, k):
-        return run.get(k, settings[k])
+        return run[k] if k in run else settings[k]  # a grid key may be absent from settings
 
     f32 = lambda k: jnp.asarray([val(r, k) for r in runs], jnp.float32)  # noqa: E731
     upd = UpdateHParams(**{k: f32(k) for k in _UPDATE_KEYS})
