@@ -68,3 +68,17 @@ def test_default_sizes_grow_on_an_accelerator():
 def test_cli_bench_env_bad_sizes(capsys):
     assert main(["bench", "env", "--sizes", "0,x"]) == 2
     assert "--sizes" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, key", [
+    (["learner", "--seeds", "0"], "--seeds"), (["learner", "--networks", "paper,big"], "--networks"),
+    (["learner", "--iters", "0"], "--iters"), (["learner", "--time-limit", "0"], "--time-limit"),
+    (["sweep", "--runs", "1,x"], "--runs"), (["sweep", "--devices", "0"], "--devices"),
+    (["sweep", "--repeats", "0"], "--repeats"), (["sweep", "--cpu-devices", "-1"], "--cpu-devices"),
+    (["sweep", "--time-limit", "-5"], "--time-limit"), (["sweep", "--preset", "huge"], "--preset"),
+])
+def test_cli_bench_bad_flags_exit_2_naming_the_flag(argv, key, capsys):
+    # refused before anything is compiled
+    assert main(["bench", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert key in err and len(err.splitlines()) == 1
