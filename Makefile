@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 
-.PHONY: demo test install install-dev bench clean
+.PHONY: demo test install install-dev bench notebooks clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -26,6 +26,11 @@ bench: install
 	$(BIN)/lapjax bench planner
 	$(BIN)/lapjax bench env
 	$(BIN)/lapjax bench learner
+
+# re-executes every notebooks/*.ipynb at full scale on a Jupyter kernel, outputs in place
+# (each states its scale, machine and wall time in its first cell; figures in runs/notebooks)
+notebooks: install-dev
+	$(BIN)/python notebooks/execute.py
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .hypothesis

@@ -1,4 +1,5 @@
-"""Figures of a plan (the paper's Figs. 8, 11, 12 in two panels). Host-side only."""
+"""Figures of a plan (the paper's Figs. 8, 11, 12 in two panels), and small helpers for
+learning curves over seeds (used by the notebook studies).  Host-side only."""
 
 from __future__ import annotations
 
@@ -77,3 +78,55 @@ def plot_plan(params, res, path: str, n_azimuth: int = 720) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+# ------------------------------------------------------------- learning curves over seeds
+
+
+def read_table(path) -> list[dict]:
+    """Rows of a CSV file written by lapjax (metrics.csv, results.csv, curves.csv, ...),
+    numbers as floats where a column holds numbers (``nan``/``inf`` included)."""
+    import csv
+
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+
+    def num(v):
+        try:
+            return float(v)
+        except (TypeError, ValueError):
+            return v
+
+    return [{k: num(v) for k, v in r.items()} for r in rows]
+
+
+def moving_average(x, window: int) -> np.ndarray:
+    """Trailing mean over the last ``window`` values (fewer at the start)."""
+    x = np.asarray(x, np.float64)
+    if window <= 1 or x.size < 2:
+        return x
+    c = np.cumsum(np.insert(x, 0, 0.0))
+    i = np.arange(1, x.size + 1)
+    lo = np.maximum(0, i - window)
+    return (c[i] - c[lo]) / (i - lo)
+
+
+def seed_band(ax, x, per_seed, *, center: str = "mean", label: str | None = None,
+              color=None, alpha: float = 0.2, **line_kw):
+    """Plot the ``center`` ("mean", "median" or "iqm") over seeds of ``per_seed`` (a list
+    of equal-x series, truncated to the shortest) with a band from the minimum to the
+    maximum seed; returns the line."""
+    from lapjax.stats import iqm_along
+
+    n = min(len(s) for s in per_seed)
+    y = np.stack([np.asarray(s[:n], np.float64) for s in per_seed])
+    x = np.asarray(x[:n])
+    mid = {"mean": lambda a: a.mean(0), "median": lambda a: np.median(a, 0),
+           "iqm": lambda a: iqm_along(a, axis=0)}[center](y)
+    (line,) = ax.plot(x, mid, label=label, color=color, **line_kw)
+    if n == 1:  # one point: the band is an error bar
+        ax.errorbar(x, mid, yerr=[mid - y.min(0), y.max(0) - mid], color=line.get_color(),
+                    capsize=4)
+    else:
+        ax.fill_between(x, y.min(0), y.max(0), color=line.get_color(), alpha=alpha, lw=0)
+    return line
