@@ -57,10 +57,20 @@ def _manager(run_dir: Path, keep: int = 2) -> ocp.CheckpointManager:
     return ocp.CheckpointManager(Path(run_dir).absolute() / "checkpoints", options=opts)
 
 
+def _saved_leaf(x):
+    """What orbax is given: a global array that spans processes as is (each process
+    writes its own shards, orbax's multi-process save), anything else as NumPy."""
+    if isinstance(x, jax.Array) and not x.is_fully_addressable:
+        return x
+    return np.asarray(x)
+
+
 def save(run_dir: Path, step: int, state: Any, meta: dict) -> None:
-    """Save ``state`` (pytree of arrays) and ``meta`` (JSON) as checkpoint ``step``."""
+    """Save ``state`` (pytree of arrays) and ``meta`` (JSON) as checkpoint ``step``.
+    With several JAX processes every process calls this with its part of the global
+    arrays, into the same (shared) directory."""
     mngr = _manager(run_dir)
-    host_state = jax.tree.map(np.asarray, state)
+    host_state = jax.tree.map(_saved_leaf, state)
     mngr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(host_state),
                                             meta=ocp.args.JsonSave(meta)), force=True)
     mngr.wait_until_finished()
@@ -85,8 +95,29 @@ def _describe(tree) -> dict[str, tuple]:
             for p, x in leaves}
 
 
-def restore(run_dir: Path, like: Any, step: int | None = None) -> tuple[Any, dict, int]:
-    """Restore (state, meta, step); ``like`` is a pytree with the expected structure."""
+def read_meta(run_dir: Path, step: int | None = None) -> dict:
+    """The ``meta`` JSON of checkpoint ``step`` (default: the latest)."""
+    run_dir = Path(run_dir)
+    step = latest_step(run_dir) if step is None else step
+    if step is None:
+        raise CheckpointError(f"no checkpoint found under {run_dir / 'checkpoints'}")
+    mngr = _manager(run_dir)
+    try:
+        return mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+    except Exception as e:  # orbax raises many types on bad data
+        _quiet_async_teardown()
+        raise CheckpointError(
+            f"checkpoint {run_dir}/checkpoints/{step} is corrupt or unreadable "
+            f"({type(e).__name__}: {str(e).splitlines()[0][:200] if str(e) else ''})") from None
+    finally:
+        mngr.close()
+
+
+def restore(run_dir: Path, like: Any, step: int | None = None,
+            sharding=None) -> tuple[Any, dict, int]:
+    """Restore (state, meta, step); ``like`` is a pytree with the expected structure.
+    ``sharding`` (a ``jax.sharding.Sharding``, e.g. the runs axis over every process's
+    devices) restores every leaf as a global array laid out so; default: host arrays."""
     run_dir = Path(run_dir)
     step = latest_step(run_dir) if step is None else step
     if step is None:
@@ -94,6 +125,9 @@ def restore(run_dir: Path, like: Any, step: int | None = None) -> tuple[Any, dic
     mngr = _manager(run_dir)
     try:
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
+        if sharding is not None:
+            abstract = jax.tree.map(
+                lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sharding), abstract)
         try:
             meta = mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
             restored = mngr.restore(

@@ -1,4 +1,4 @@
-"""Command line: ``lapjax plan | train | evaluate | render | bench | demo | info``.
+"""Command line: ``lapjax plan | train | sweep | evaluate | render | bench | demo | info``.
 
 The CLI is the thin shell around the pure core.  Each subcommand lives in its own
 module under :mod:`lapjax.commands` exposing ``add_arguments(parser)`` and
@@ -25,6 +25,8 @@ from lapjax.errors import InputError
 _COMMANDS: dict[str, tuple[str, str]] = {
     "plan": ("plan", "preoperative plan of one lesion (incision, base, entry angle)"),
     "train": ("train", "train DDPG/TD3 agents on randomized lesions"),
+    "sweep": ("sweep", "train a sweep file (groups x grid x seeds) over every device and host; "
+                       "sweep report DIR"),
     "evaluate": ("evaluate", "score a trained run on a fixed lesion set"),
     "render": ("render", "draw an episode of a policy as a GIF"),
     "bench": ("bench", "side-by-side benchmarks: planner | env | learner"),

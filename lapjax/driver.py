@@ -10,6 +10,7 @@ from the last one.  Nothing here is traced.
 from __future__ import annotations
 
 import math
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -21,6 +22,7 @@ from lapjax.program import (
     budget,
     build_hparams,
     chunk_program,
+    chunk_trainer,
     policy_params,
     program_for,
     run_keys,
@@ -129,9 +131,229 @@ class _DeferredSigint:
             signal.signal(signal.SIGINT, self.old)
 
 
+# =========================================================================== devices
+# The runs axis (grid points x seeds) over every device of every process: a 1-D mesh,
+# each leaf's leading axis split along it, the vmapped program run per device under
+# ``shard_map`` (no collectives: runs are independent).  The program itself
+# (:mod:`lapjax.program`) never sees a device or a mesh.
+
+RUNS_AXIS = "runs"
+
+
+def run_mesh(devices=None):
+    """A 1-D :class:`jax.sharding.Mesh` named ``"runs"`` over ``devices`` (default: every
+    device of every process, ``jax.devices()``)."""
+    import numpy as np
+    from jax.sharding import Mesh
+
+    devs = list(jax.devices() if devices is None else devices)
+    return Mesh(np.array(devs), (RUNS_AXIS,))
+
+
+def padded_count(n_runs: int, mesh) -> int:
+    """``n_runs`` rounded up to a multiple of the mesh's device count."""
+    d = mesh.size
+    return -(-n_runs // d) * d
+
+
+def pad_runs(tree, n: int):
+    """Host copy of ``tree`` with every leaf's leading (runs) axis extended to ``n`` by
+    repeating its last run.  The copies are computed like any run and masked out of every
+    output by the driver (it keeps the first ``len(runs)`` entries)."""
+    import numpy as np
+
+    def pad(x):
+        x = np.asarray(x)
+        if x.shape[0] == n:
+            return x
+        return np.concatenate([x, np.repeat(x[-1:], n - x.shape[0], axis=0)], axis=0)
+
+    return jax.tree.map(pad, tree)
+
+
+def shard_runs(tree, mesh):
+    """Every leaf's leading axis split over the mesh's ``"runs"`` axis
+    (``NamedSharding(mesh, P("runs"))``); the leading size must be a multiple of the
+    device count (:func:`pad_runs`).  Leaves are host data (NumPy or addressable arrays);
+    each process materialises only the shards of its own devices, so this also builds
+    the global arrays of a multi-process run."""
+    import numpy as np
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    sharding = NamedSharding(mesh, PartitionSpec(RUNS_AXIS))
+
+    def put(x):
+        x = np.asarray(x)
+        return jax.make_array_from_callback(x.shape, sharding, lambda idx: x[idx])
+
+    return jax.tree.map(put, tree)
+
+
+def replicate(tree, mesh):
+    """Every leaf whole on every device of the mesh (``NamedSharding(mesh, P())``)."""
+    import numpy as np
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    sharding = NamedSharding(mesh, PartitionSpec())
+
+    def put(x):
+        x = np.asarray(x)
+        return jax.make_array_from_callback(x.shape, sharding, lambda idx: x[idx])
+
+    return jax.tree.map(put, tree)
+
+
+def to_host(tree, n_runs: int):
+    """NumPy copy of the first ``n_runs`` runs of every leaf (the padding dropped), on
+    every process: ``multihost_utils.process_allgather`` across processes (a collective:
+    every process must call it), ``jax.device_get`` within one."""
+    import numpy as np
+
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        tree = multihost_utils.process_allgather(tree, tiled=True)
+    else:
+        tree = jax.device_get(tree)
+    return jax.tree.map(lambda x: np.asarray(x)[:n_runs], tree)
+
+
+class _Placement(NamedTuple):
+    """How a run's arrays are laid out: ``sharded`` False is one device, one process
+    (the plain jitted programs); otherwise the padded runs axis over ``mesh``."""
+
+    mesh: Any
+    n_runs: int
+    padded: int
+    sharded: bool
+
+    def place(self, tree):
+        """Host runs (``n_runs`` or ``padded`` of them) -> the program's input layout."""
+        if not self.sharded:
+            return jax.tree.map(jnp.asarray, tree)
+        return shard_runs(pad_runs(tree, self.padded), self.mesh)
+
+    def whole(self, tree):
+        return tree if not self.sharded else replicate(tree, self.mesh)
+
+
+def _placement(n_runs: int, mesh=None) -> _Placement:
+    mesh = run_mesh() if mesh is None else mesh
+    sharded = mesh.size > 1 or jax.process_count() > 1
+    return _Placement(mesh, n_runs, padded_count(n_runs, mesh) if sharded else n_runs, sharded)
+
+
+_SHARDED: dict = {}  # (id(trainer), mesh) -> (trainer, ShardedProgram)
+
+
+class ShardedProgram(NamedTuple):
+    """A trainer's vmapped init / chunk / evaluate under ``shard_map`` over a runs mesh:
+    each device runs the vmapped program on its own block of runs."""
+
+    init: Any
+    chunk: Any
+    evaluate: Any
+
+
+def sharded_program(trainer, mesh) -> ShardedProgram:
+    """:class:`ShardedProgram` of a :class:`lapjax.program.Trainer` (cached per process
+    on the trainer and the mesh).  Inputs: state / hyperparameters / keys sharded with
+    :func:`shard_runs`, ``start_iter`` and lesion keys :func:`replicate`-d."""
+    import functools
+
+    from jax.sharding import PartitionSpec as P
+
+    hit = _SHARDED.get((id(trainer), mesh))
+    if hit is not None and hit[0] is trainer:
+        return hit[1]
+    R, W = P(RUNS_AXIS), P()
+
+    def smap(f, in_specs):
+        return jax.shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=R, check_vma=False)
+
+    init = jax.jit(smap(jax.vmap(trainer.init), (R, R)))
+    chunk = jax.jit(smap(jax.vmap(trainer.chunk, in_axes=(0, 0, None)), (R, R, W)),
+                    donate_argnums=(0,))
+
+    @functools.partial(jax.jit, static_argnums=(3,))
+    def evaluate(actor_vars, hp, lesion_keys, episode_length):
+        ev = jax.vmap(trainer.evaluate, in_axes=(0, 0, None, None))
+        return smap(lambda a, h, k: ev(a, h, k, episode_length), (R, R, W))(
+            actor_vars, hp, lesion_keys)
+
+    prog = ShardedProgram(init, chunk, evaluate)
+    _SHARDED[(id(trainer), mesh)] = (trainer, prog)
+    return prog
+
+
+class _Programs(NamedTuple):
+    init: Any
+    chunk_of: Any  # iters -> chunk function
+    evaluate: Any
+
+
+def _programs(settings: dict, prog, cfg, where: _Placement) -> _Programs:
+    if not where.sharded:
+        return _Programs(prog.init, lambda it: prog.chunk if it == cfg.chunk_iters else
+                         chunk_program(settings, it), prog.evaluate)
+    full = sharded_program(prog.trainer, where.mesh)
+
+    def chunk_of(it):
+        if it == cfg.chunk_iters:
+            return full.chunk
+        return sharded_program(chunk_trainer(settings, it), where.mesh).chunk
+
+    return _Programs(full.init, chunk_of, full.evaluate)
+
+
+# =========================================================================== processes
+
+def distributed_init(coordinator: str | None = None, num_processes: int | None = None,
+                     process_id: int | None = None) -> bool:
+    """Join a multi-process JAX run: ``jax.distributed.initialize(coordinator,
+    num_processes, process_id)`` when the three are given, or ``initialize()`` with no
+    arguments under a Slurm step of more than one task (JAX reads the ``SLURM_*``
+    variables itself); nothing otherwise.  Must run before JAX touches a device.
+    Returns whether it initialised.  Raises InputError on an incomplete or bad set."""
+    import os
+
+    given = [coordinator is not None, num_processes is not None, process_id is not None]
+    if any(given) and not all(given):
+        raise InputError("--coordinator, --num-processes, --process-id: got only some, "
+                         "allowed all three or none")
+    if all(given):
+        host, _, port = str(coordinator).rpartition(":")
+        if not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise InputError(f"--coordinator: got {coordinator!r}, allowed HOST:PORT")
+        if num_processes < 1:
+            raise InputError(f"--num-processes: got {num_processes}, allowed >= 1")
+        if not 0 <= process_id < num_processes:
+            raise InputError(f"--process-id: got {process_id}, allowed 0..{num_processes - 1}")
+        jax.distributed.initialize(coordinator, num_processes, process_id)
+        return True
+    slurm = ("SLURM_JOB_ID", "SLURM_STEP_NODELIST", "SLURM_NTASKS", "SLURM_PROCID",
+             "SLURM_LOCALID")
+    if all(v in os.environ for v in slurm) and int(os.environ["SLURM_NTASKS"]) > 1:
+        jax.distributed.initialize()
+        return True
+    return False
+
+
+def _agree(flag: bool) -> bool:
+    """``flag`` of any process (a collective when there are several)."""
+    if jax.process_count() == 1:
+        return flag
+    import numpy as np
+    from jax.experimental import multihost_utils
+
+    return bool(np.asarray(multihost_utils.process_allgather(np.int32(flag))).any())
+
+
+# =========================================================================== the chunk loop
+
 def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = False,
                  progress: bool = True, max_chunks: int | None = None,
-                 plot: bool = True) -> dict:
+                 plot: bool = True, mesh=None, on_chunk=None) -> dict:
     """Train every run (grid point x seed) as one vmapped program; write DIR's files.
 
     One writer per run directory: the whole call holds ``DIR/.lock``
@@ -144,8 +366,17 @@ def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = F
     shorter when the chunk does not divide it.  ``metrics.csv`` / ``eval.csv`` end every
     line in ``"\n"`` and a resume rewrites them byte for byte.
 
+    Devices: the runs are laid over ``mesh`` (default :func:`run_mesh`, every device of
+    every process), padded to a multiple of its size; the padding appears in no output.
+    With several processes (:func:`distributed_init`) every process calls this with the
+    same arguments, each holds only its devices' runs, outputs are gathered
+    (:func:`to_host`) and written by process 0, checkpoints by all (orbax).
+
     ``max_chunks`` stops after that many chunks in this call (tests use it to simulate a
-    killed process; ``resume=True`` continues).  Returns the summary dict.
+    killed process; ``resume=True`` continues).  ``on_chunk(info)``, if given, is called
+    after every chunk's checkpoint with ``env_steps`` (this chunk's, all runs), ``success``
+    (episodes that ended in it) and ``eval`` (the latest mean evaluation success or None).
+    Returns the summary dict (``{}`` when stopped before the end).
     """
     from pathlib import Path
 
@@ -154,17 +385,20 @@ def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = F
     out = Path(out_dir)
     if resume:
         read_run_record(out)  # not a run directory: refused before anything is created
-    lock = runlock.acquire(out)
+    lock = runlock.acquire(out) if jax.process_index() == 0 else None
     try:
         with _DeferredSigint() as flag:
             return _train_locked(settings, grid, out, resume=resume, progress=progress,
-                                 max_chunks=max_chunks, plot=plot, stop=flag)
+                                 max_chunks=max_chunks, plot=plot, stop=flag, mesh=mesh,
+                                 on_chunk=on_chunk)
     finally:
-        lock.release()
+        if lock is not None:
+            lock.release()
 
 
 def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progress: bool,
-                  max_chunks: int | None, plot: bool, stop: dict) -> dict:
+                  max_chunks: int | None, plot: bool, stop: dict, mesh=None,
+                  on_chunk=None) -> dict:
     """:func:`run_training` with DIR locked."""
     import csv
     import json
@@ -178,6 +412,7 @@ def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progr
     from lapjax.presets import grid_points
 
     out = Path(out)
+    writer = jax.process_index() == 0  # one process writes the files
     grid = grid or {}
     runs = run_table(settings, grid_points(grid))
     record = {"settings": {k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()},
@@ -195,18 +430,23 @@ def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progr
     else:
         if (out / "checkpoints").exists() and any((out / "checkpoints").iterdir()):
             raise InputError(f"--out: {out} already holds a run; use --resume or a new directory")
-        ckpt.write_run_json(out, record)
+        if writer:
+            ckpt.write_run_json(out, record)
 
     env, cfg, prog = program_for(settings)
     bud = budget(settings)
     n_env = cfg.num_envs
-    if bud.env_steps != settings["total_steps"]:
+    if bud.env_steps != settings["total_steps"] and writer:
         print(f"lapjax: total_steps {settings['total_steps']} is not a multiple of num_envs "
               f"{n_env}: training {bud.env_steps} env steps ({bud.total_iters} steps of all "
               f"{n_env} envs)", file=sys.stderr)
-    hp = build_hparams(settings, env, runs)
-    keys = run_keys(runs)
-    ekeys = eval_keys(settings["lesion_seed"], settings["eval_n"])
+    B = len(runs)
+    where = _placement(B, mesh)
+    progs = _programs(settings, prog, cfg, where)
+    hp_host = build_hparams(settings, env, runs)
+    keys_host = run_keys(runs)
+    hp = where.place(hp_host)
+    ekeys = where.whole(eval_keys(settings["lesion_seed"], settings["eval_n"]))
     ep_len = int(settings["episode_length"])
 
     t_start = time.time()
@@ -215,33 +455,33 @@ def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progr
             raise ckpt.CheckpointError(
                 f"--resume: {out} has no checkpoint: the run stopped before its first chunk "
                 "finished, so nothing was saved; start it again without --resume (same --out)")
-        like = jax.eval_shape(prog.init, keys, hp)
-        state, meta, step = ckpt.restore(out, like)
-        state = jax.tree.map(jnp.asarray, state)
+        state, meta = _restore(out, prog, keys_host, hp_host, where)
         first_chunk = meta["chunk"] + 1
-        truncate_csv(out / "metrics.csv", meta["metric_rows"], METRIC_FIELDS)
-        truncate_csv(out / "eval.csv", meta["eval_rows"], EVAL_FIELDS)
+        if writer:
+            truncate_csv(out / "metrics.csv", meta["metric_rows"], METRIC_FIELDS)
+            truncate_csv(out / "eval.csv", meta["eval_rows"], EVAL_FIELDS)
         episode_counts = meta["episode_counts"]
         metric_rows, eval_rows = meta["metric_rows"], meta["eval_rows"]
         wall_before = meta["wall_s"]
         last_stats = meta.get("last_eval")
     else:
-        state = prog.init(keys, hp)
+        state = progs.init(where.place(keys_host), hp)
         first_chunk = 0
-        for name, header in (("metrics.csv", METRIC_FIELDS), ("eval.csv", EVAL_FIELDS)):
-            (out / name).write_text(",".join(header) + CSV_NEWLINE, newline="")
-        episode_counts = [0] * len(runs)
+        if writer:
+            for name, header in (("metrics.csv", METRIC_FIELDS), ("eval.csv", EVAL_FIELDS)):
+                (out / name).write_text(",".join(header) + CSV_NEWLINE, newline="")
+        episode_counts = [0] * B
         metric_rows = eval_rows = 0
         wall_before = 0.0
         last_stats = None
 
     bar = None
-    if progress:
+    if progress and writer:
         from tqdm import tqdm
 
         bar = tqdm(total=bud.env_steps, initial=min(first_chunk * bud.chunk_iters * n_env,
                                                     bud.env_steps),
-                   unit="step", desc=f"train x{len(runs)}", dynamic_ncols=True)
+                   unit="step", desc=f"train x{B}", dynamic_ncols=True)
     eval_every = settings["eval_every"]
     final_stats = last_stats if first_chunk >= bud.n_chunks else None
     chunks_done = 0
@@ -252,41 +492,53 @@ def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progr
         t0 = time.time()
         start_iter = c * bud.chunk_iters
         iters = bud.iters_of(c)
-        chunk = prog.chunk if iters == cfg.chunk_iters else chunk_program(settings, iters)
-        state, chunk_out = chunk(state, hp, jnp.int32(start_iter))
-        chunk_out = jax.device_get(chunk_out)
+        chunk = progs.chunk_of(iters)
+        state, chunk_out = chunk(state, hp, where.whole(np.int32(start_iter)) if where.sharded
+                                 else jnp.int32(start_iter))
+        chunk_out = to_host(chunk_out, B)
         dt = time.time() - t0
         check_finite(chunk_out, runs, start_iter, n_env)
         rows = episode_rows(chunk_out, runs, start_iter, n_env, episode_counts)
-        with open(out / "metrics.csv", "a", newline="") as fh:
-            csv.writer(fh, lineterminator=CSV_NEWLINE).writerows([[fmt(v) for v in row] for row in rows])
+        if writer:
+            with open(out / "metrics.csv", "a", newline="") as fh:
+                csv.writer(fh, lineterminator=CSV_NEWLINE).writerows(
+                    [[fmt(v) for v in row] for row in rows])
         metric_rows += len(rows)
         env_steps = (start_iter + iters) * n_env
         is_last = c == bud.n_chunks - 1
         if is_last or (env_steps // eval_every) > ((start_iter * n_env) // eval_every):
-            ev = jax.device_get(prog.evaluate(policy_params(state, settings), hp, ekeys, ep_len))
+            ev = to_host(progs.evaluate(policy_params(state, settings), hp, ekeys, ep_len), B)
             erows, last_stats = _eval_rows(ev, runs, env_steps, is_last)
-            with open(out / "eval.csv", "a", newline="") as fh:
-                csv.writer(fh, lineterminator=CSV_NEWLINE).writerows([[fmt(v) for v in row] for row in erows])
+            if writer:
+                with open(out / "eval.csv", "a", newline="") as fh:
+                    csv.writer(fh, lineterminator=CSV_NEWLINE).writerows(
+                        [[fmt(v) for v in row] for row in erows])
             eval_rows += len(erows)
             if is_last:
                 final_stats = last_stats
         wall = wall_before + (time.time() - t_start)
         meta = {"chunk": c, "metric_rows": metric_rows, "eval_rows": eval_rows,
                 "episode_counts": episode_counts, "wall_s": wall, "last_eval": last_stats}
+        if where.sharded:
+            meta["padded_runs"] = where.padded
         ckpt.save(out, c, state, meta)
         chunks_done += 1
+        done = np.asarray(chunk_out.done)
+        n_ep = max(int(done.sum()), 1)
+        success = float(np.asarray(chunk_out.success)[done].sum()) / n_ep
+        mean_eval = (None if last_stats is None else
+                     float(np.mean([s["success_rate"] for s in last_stats])))
         if bar is not None:
-            done = np.asarray(chunk_out.done)
-            n_ep = max(int(done.sum()), 1)
             bar.update(iters * n_env)
-            post = {"success": f"{float(np.asarray(chunk_out.success)[done].sum()) / n_ep:.2f}",
+            post = {"success": f"{success:.2f}",
                     "reward": f"{float(np.asarray(chunk_out.ep_return)[done].sum()) / n_ep:.1f}",
-                    "steps/s": f"{iters * n_env * len(runs) / dt:.0f}"}
-            if last_stats is not None:
-                post["eval"] = f"{np.mean([s['success_rate'] for s in last_stats]):.2f}"
+                    "steps/s": f"{iters * n_env * B / dt:.0f}"}
+            if mean_eval is not None:
+                post["eval"] = f"{mean_eval:.2f}"
             bar.set_postfix(post)
-        if stop["stop"] and not is_last:
+        if on_chunk is not None:
+            on_chunk({"env_steps": iters * n_env * B, "success": success, "eval": mean_eval})
+        if _agree(stop["stop"]) and not is_last:
             interrupted = (f"interrupted: stopped after chunk {c + 1} of {bud.n_chunks} "
                            f"(env step {env_steps} of {bud.env_steps}), checkpoint saved; "
                            f"continue with: lapjax train --resume --out {out}")
@@ -298,22 +550,47 @@ def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progr
     if final_stats is None:  # stopped early (max_chunks): no summary yet
         return {}
     wall = wall_before + (time.time() - t_start)
-    summary = _write_summary(out, runs, final_stats, state, wall)
-    if plot:
-        from lapjax.curves import plot_run
+    counters = to_host((state.env_steps, state.updates), B)
+    summary = _summary(runs, final_stats, counters, wall)
+    if writer:
+        (out / "summary.json").write_text(json.dumps(summary, indent=1))
+        if plot:
+            from lapjax.curves import plot_run
 
-        plot_run(out)
+            plot_run(out)
     return summary
 
 
-def _write_summary(out, runs, stats, state, wall: float) -> dict:
-    import json
+def _restore(out, prog, keys_host, hp_host, where: _Placement):
+    """(state laid out as ``where`` says, meta) of the latest checkpoint.  A checkpoint
+    holds the padded runs of the device count that wrote it (``meta["padded_runs"]``);
+    on another count the real runs are taken out and padded again."""
+    from jax.sharding import NamedSharding, PartitionSpec
 
+    from lapjax import checkpoint as ckpt
+
+    B = where.n_runs
+    saved = ckpt.read_meta(out).get("padded_runs", B)
+    like = jax.eval_shape(prog.init, pad_runs(keys_host, saved), pad_runs(hp_host, saved))
+    sharding = None
+    if jax.process_count() > 1:  # orbax reads each process's shards into global arrays
+        spec = PartitionSpec(RUNS_AXIS) if saved % where.mesh.size == 0 else PartitionSpec()
+        sharding = NamedSharding(where.mesh, spec)
+    state, meta, _ = ckpt.restore(out, like, sharding=sharding)
+    if not where.sharded:
+        state = jax.tree.map(jnp.asarray, state)
+        if saved != B:
+            state = jax.tree.map(lambda x: x[:B], state)
+    elif sharding is None or saved != where.padded or sharding.spec != PartitionSpec(RUNS_AXIS):
+        state = where.place(to_host(state, B))
+    return state, meta
+
+
+def _summary(runs, stats, counters, wall: float) -> dict:
     import numpy as np
 
     per = []
-    env_steps = np.asarray(state.env_steps)
-    updates = np.asarray(state.updates)
+    env_steps, updates = (np.asarray(c) for c in counters)
     for r, run in enumerate(runs):
         per.append({**run, **stats[r], "env_steps": int(env_steps[r]), "updates": int(updates[r]),
                     "wall_s": wall})
@@ -323,8 +600,5 @@ def _write_summary(out, runs, stats, state, wall: float) -> dict:
         isinstance(p[k], float) and math.isnan(p[k]) for p in per) else math.nan for k in keys}
     from lapjax.commands.info import device_record
 
-    summary = {"mean": mean, "runs": per, "n_runs": len(per), "device": device_record(),
-               "note": "wall_s is the wall time of the whole vmapped program (all runs together)"}
-    (out / "summary.json").write_text(json.dumps(summary, indent=1))
-    return summary
-
+    return {"mean": mean, "runs": per, "n_runs": len(per), "device": device_record(),
+            "note": "wall_s is the wall time of the whole vmapped program (all runs together)"}

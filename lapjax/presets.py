@@ -1,11 +1,11 @@
-"""Training presets as data, ``--set key=value`` overrides, sweeps, and validation.
+"""Training presets as data, ``--set key=value`` overrides, and validation.
 
 A *setting* is one flat ``dict`` of ``key -> value``.  Keys are of three kinds:
 
 * **static** (:data:`STATIC`): structure -- network shape, descriptor, reward name,
   buffer and batch size, env counts, budget.  Changing one compiles a new program.
 * **numeric** (:data:`NUMERIC`): hyperparameters that become array leaves of
-  :class:`lapjax.training.HParams`; a sweep grid over them is a vmapped axis.
+  :class:`lapjax.program.HParams`; a sweep grid over them is a vmapped axis.
 * ``env.<field>``: a numeric field of :class:`lapjax.env.EnvParams` (reward weights:
   ``env.success_bonus``, ``env.distance_weight``, ...).  The task defaults
   (tolerances, joint step, initial joints) stay as they are in both presets.
@@ -44,8 +44,6 @@ import ast
 import copy
 import itertools
 import math
-import tomllib
-from pathlib import Path
 
 from lapjax.errors import InputError
 
@@ -219,7 +217,7 @@ def apply_overrides(settings: dict, overrides: dict, flag: str = "--set") -> dic
                              " or env.<EnvParams field>")
         if (k in NUMERIC or k.startswith("env.")) and isinstance(v, (list, tuple)):
             raise InputError(f"{k}: got {v!r}, allowed one number ({flag}); a list of values "
-                             "is a sweep: put it in a --sweep file's [grid]")
+                             "is a sweep: put it in a sweep file's [grid] (lapjax sweep)")
         s[k] = v
     return validate(s)
 
@@ -401,46 +399,6 @@ def _check_lesion_box(s: dict) -> None:
                 raise InputError(
                     f"{shown}, allowed a box inside the abdomen (x²/{a:g}² + y²/{b:g}² + "
                     f"z²/{c:.4f}² < 1 at every corner; box {lo} .. {hi} m)")
-
-
-def load_sweep(path: str | Path) -> tuple[str | None, dict, dict[str, list]]:
-    """Read a sweep file (TOML): ``preset``, optional ``seeds``, ``[set]`` (fixed
-    overrides) and ``[grid]`` (key -> list of numeric values; the Cartesian product
-    becomes the vmapped run axis, seeds innermost)."""
-    path = Path(path)
-    if path.is_dir():
-        raise InputError(f"--sweep: got {str(path)!r}, allowed a TOML file (it is a directory)")
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"--sweep: no such file {str(path)!r}") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"--sweep: got {str(path)!r}, cannot be read ({e})") from None
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(f"--sweep: {path} is not valid TOML: {e}") from None
-    unknown = sorted(set(data) - {"preset", "seeds", "set", "grid"})
-    if unknown:
-        raise InputError(f"--sweep: unknown key {unknown[0]!r} in {path}; allowed preset, seeds, "
-                         "[set], [grid]")
-    for table in ("set", "grid"):
-        if not isinstance(data.get(table, {}), dict):
-            raise InputError(f"--sweep: {table}: got {data[table]!r}, allowed a table "
-                             f"([{table}] with key = value lines)")
-    if "preset" in data and not isinstance(data["preset"], str):
-        raise InputError(f"--sweep: preset: got {data['preset']!r}, allowed "
-                         f"{', '.join(sorted(PRESETS))}")
-    fixed = dict(data.get("set", {}))
-    if "seeds" in data:
-        fixed["seeds"] = data["seeds"]
-    grid = dict(data.get("grid", {}))
-    for k, v in grid.items():
-        if not (k in NUMERIC or k.startswith("env.")):
-            raise InputError(f"--sweep: grid key {k!r} is not a numeric hyperparameter "
-                             f"(static keys cannot be a vmapped axis); allowed {', '.join(sorted(NUMERIC))}"
-                             " or env.<field>")
-        if not isinstance(v, list) or not v:
-            raise InputError(f"--sweep: grid {k!r} must be a non-empty list")
-    return data.get("preset"), fixed, grid
 
 
 def grid_points(grid: dict[str, list]) -> list[dict]:

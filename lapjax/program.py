@@ -503,6 +503,27 @@ def chunk_program(settings: dict, iters: int):
                            int(settings["episode_length"]))[1].chunk
 
 
+def chunk_trainer(settings: dict, iters: int) -> Trainer:
+    """The :class:`Trainer` whose ``chunk`` is :func:`chunk_program`'s (same cache), for
+    drivers that wrap the unjitted functions themselves (the sharded driver)."""
+    cfg = replace_config(build_config(settings), n_chunks=1, chunk_iters=iters)
+    return _cached_program(cfg, settings["descriptor"], settings["reward"],
+                           int(settings["episode_length"]))[1].trainer
+
+
+def updates_at(settings: dict, env_steps: int) -> int:
+    """Gradient updates a run of ``settings`` has made after ``env_steps`` env steps
+    (a whole number of iterations): the chunk's schedule in closed form -- iteration
+    ``i`` (0-based) updates ``updates_per_iter`` times when ``(i + 1) % update_every == 0``
+    and ``(i + 1) * num_envs >= warmup_steps``."""
+    n, every = settings["num_envs"], settings["update_every"]
+    iters = env_steps // n
+    first = max(1, -(-settings["warmup_steps"] // n))  # smallest i + 1 past warm-up
+    if iters < first:
+        return 0
+    return (iters // every - (first - 1) // every) * settings["updates_per_iter"]
+
+
 def policy_params(state: TrainState, settings: dict) -> PyTree:
     """The actor variables that evaluation, ``lapjax evaluate`` and ``render`` use:
     the online actor (``eval_actor = "online"``, default) or its Polyak-averaged

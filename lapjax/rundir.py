@@ -88,8 +88,12 @@ def load_run(run_dir, step: int | None = None):
     env, cfg, prog = program_for(settings)
     hp = build_hparams(settings, env, runs)
     like = jax.eval_shape(prog.init, run_keys(runs), hp)
+    # a checkpoint of a sharded run holds its runs padded to the device count that wrote it
+    saved = ckpt.read_meta(run_dir, step).get("padded_runs", len(runs))
+    if saved != len(runs):
+        like = jax.tree.map(lambda s: jax.ShapeDtypeStruct((saved,) + s.shape[1:], s.dtype), like)
     state, _, _ = ckpt.restore(run_dir, like, step)
-    state = jax.tree.map(jnp.asarray, state)
+    state = jax.tree.map(lambda x: jnp.asarray(x[:len(runs)]), state)
     return settings, runs, env, prog, hp, state
 
 

@@ -1,6 +1,7 @@
 """One writer per run directory: ``DIR/.lock``.
 
-``lapjax train`` (fresh, ``--resume`` or ``--sweep``) holds an exclusive lock on
+``lapjax train`` (fresh or ``--resume``) and ``lapjax sweep`` (the sweep directory and
+each group's run directory) hold an exclusive lock on
 ``DIR/.lock`` for as long as it writes DIR, and writes its pid into the file.  The lock
 is ``fcntl.flock`` on that file, taken without waiting: the kernel grants it atomically
 to one process, and releases it when that process exits in any way (also SIGKILL or a

@@ -1,4 +1,4 @@
-"""Bad input across ``plan``, ``train`` (incl. sweep files), ``evaluate`` and ``render``:
+"""Bad input across ``plan``, ``train``, ``sweep`` (sweep files), ``evaluate`` and ``render``:
 exit code 2, exactly one line on stderr naming the value, no traceback, nothing on stdout.
 
 Every case is refused at the boundary, before anything is compiled, trained or written.
@@ -16,6 +16,21 @@ SWEEP_BAD_HOLD = 'preset = "fast"\n[grid]\n"env.hold_steps" = [1, 0]\n'
 SWEEP_NOT_TOML = 'preset = \n'
 SWEEP_SEEDS = 'preset = "fast"\nseeds = "two"\n'
 SWEEP_PRESET = 'preset = 3\n'
+SWEEP_GRID = 'preset = "fast"\n[grid]\nactor_lr = [1e-3, 3e-4]\n'
+SWEEP_NO_PRESET = 'seeds = 2\n'
+SWEEP_UNKNOWN_PRESET = 'preset = "nope"\n'
+SWEEP_TOP_KEY = 'preset = "fast"\nlr = 3\n'
+SWEEP_STATIC_IN_GRID = 'preset = "fast"\n[grid]\nhidden = [8, 16]\n'
+SWEEP_UNKNOWN_GRID = 'preset = "fast"\n[grid]\nnosuch = [1, 2]\n'
+SWEEP_EMPTY_GRID = 'preset = "fast"\n[grid]\nactor_lr = []\n'
+SWEEP_NUMERIC_STATIC = 'preset = "fast"\n[static]\nactor_lr = [1e-3, 3e-4]\n'
+SWEEP_EMPTY_STATIC = 'preset = "fast"\n[static]\nhidden = []\n'
+SWEEP_UNKNOWN_STATIC = 'preset = "fast"\n[static]\nnosuch = [1, 2]\n'
+SWEEP_SEEDS_STATIC = 'preset = "fast"\n[static]\nseeds = [1, 2]\n'
+SWEEP_REPEATED_STATIC = 'preset = "fast"\n[static]\nhidden = [[8], [8]]\n'
+SWEEP_BAD_STATIC = 'preset = "fast"\n[static]\ndescriptor = ["fine", "nope"]\n'
+SWEEP_TWO_TABLES = 'preset = "fast"\n[set]\nactor_lr = 1e-3\n[grid]\nactor_lr = [1e-3]\n'
+SWEEP_UNKNOWN_SET = 'preset = "fast"\n[set]\nnosuch = 1\n'
 
 # (argv, text the one line must contain); {tmp} is a fresh directory, {sweep:NAME} a
 # sweep file with the body NAME above, {file} an existing plain file
@@ -63,17 +78,40 @@ CASES = [
     (["train", "--set", "hidden=(0,)", "--out", "{tmp}/r"], "hidden: got (0,)"),
     (["train", "--set", "gamma=nan", "--out", "{tmp}/r"], "gamma"),
     (["train", "--set", "noset", "--out", "{tmp}/r"], "--set: got 'noset'"),
-    (["train", "--sweep", "{sweep:SWEEP_SET_3}", "--out", "{tmp}/r"], "--sweep"),
-    (["train", "--sweep", "{sweep:SWEEP_GRID_3}", "--out", "{tmp}/r"], "--sweep"),
-    (["train", "--sweep", "{sweep:SWEEP_BAD_GRID}", "--out", "{tmp}/r"], "actor_lr: got -1.0"),
-    (["train", "--sweep", "{sweep:SWEEP_BAD_HOLD}", "--out", "{tmp}/r"], "env.hold_steps: got 0"),
-    (["train", "--sweep", "{sweep:SWEEP_NOT_TOML}", "--out", "{tmp}/r"], "not valid TOML"),
-    (["train", "--sweep", "{sweep:SWEEP_SEEDS}", "--out", "{tmp}/r"], "seeds: got 'two'"),
-    (["train", "--sweep", "{sweep:SWEEP_PRESET}", "--out", "{tmp}/r"], "preset: got 3"),
-    (["train", "--sweep", "{tmp}", "--out", "{tmp}/r"], "--sweep: got"),
-    (["train", "--sweep", "/nonexistent.toml", "--out", "{tmp}/r"], "no such file"),
     (["train", "--out", "{file}"], "--out: got"),
     (["train", "--resume", "--out", "{tmp}"], "no run.json"),
+    # ---------------------------------------------------------------- sweep files
+    (["sweep", "{sweep:SWEEP_SET_3}", "--out", "{tmp}/r"], "set: got 3, allowed a table"),
+    (["sweep", "{sweep:SWEEP_GRID_3}", "--out", "{tmp}/r"], "grid: got 3, allowed a table"),
+    (["sweep", "{sweep:SWEEP_BAD_GRID}", "--out", "{tmp}/r"], "actor_lr: got -1.0"),
+    (["sweep", "{sweep:SWEEP_BAD_HOLD}", "--out", "{tmp}/r"], "env.hold_steps: got 0"),
+    (["sweep", "{sweep:SWEEP_NOT_TOML}", "--out", "{tmp}/r"], "not valid TOML"),
+    (["sweep", "{sweep:SWEEP_SEEDS}", "--out", "{tmp}/r"], "seeds: got 'two'"),
+    (["sweep", "{sweep:SWEEP_PRESET}", "--out", "{tmp}/r"], "preset: got 3"),
+    (["sweep", "{sweep:SWEEP_NO_PRESET}", "--out", "{tmp}/r"], "preset: missing"),
+    (["sweep", "{sweep:SWEEP_UNKNOWN_PRESET}", "--out", "{tmp}/r"], "preset: got 'nope'"),
+    (["sweep", "{sweep:SWEEP_TOP_KEY}", "--out", "{tmp}/r"], "lr: unknown key"),
+    (["sweep", "{sweep:SWEEP_STATIC_IN_GRID}", "--out", "{tmp}/r"], "[grid] hidden: got a static key"),
+    (["sweep", "{sweep:SWEEP_UNKNOWN_GRID}", "--out", "{tmp}/r"], "[grid] nosuch: unknown key"),
+    (["sweep", "{sweep:SWEEP_EMPTY_GRID}", "--out", "{tmp}/r"], "[grid] actor_lr: got []"),
+    (["sweep", "{sweep:SWEEP_NUMERIC_STATIC}", "--out", "{tmp}/r"],
+     "[static] actor_lr: got a numeric hyperparameter"),
+    (["sweep", "{sweep:SWEEP_EMPTY_STATIC}", "--out", "{tmp}/r"], "[static] hidden: got []"),
+    (["sweep", "{sweep:SWEEP_UNKNOWN_STATIC}", "--out", "{tmp}/r"], "[static] nosuch: unknown key"),
+    (["sweep", "{sweep:SWEEP_SEEDS_STATIC}", "--out", "{tmp}/r"], "[static] seeds"),
+    (["sweep", "{sweep:SWEEP_REPEATED_STATIC}", "--out", "{tmp}/r"], "allowed distinct choices"),
+    (["sweep", "{sweep:SWEEP_BAD_STATIC}", "--out", "{tmp}/r"], "descriptor: got 'nope'"),
+    (["sweep", "{sweep:SWEEP_TWO_TABLES}", "--out", "{tmp}/r"], "actor_lr: got it in both [set] and [grid]"),
+    (["sweep", "{sweep:SWEEP_UNKNOWN_SET}", "--out", "{tmp}/r"], "unknown key 'nosuch'"),
+    (["sweep", "{tmp}", "--out", "{tmp}/r"], "FILE: got"),
+    (["sweep", "/nonexistent.toml", "--out", "{tmp}/r"], "no such file"),
+    (["sweep", "{sweep:SWEEP_GRID}"], "--out"),
+    (["sweep", "{sweep:SWEEP_GRID}", "--out", "{file}"], "--out: got"),
+    (["sweep", "{sweep:SWEEP_GRID}", "--out", "{tmp}/r", "--coordinator", "h:1"], "only some"),
+    (["sweep", "{sweep:SWEEP_GRID}", "--out", "{tmp}/r", "--coordinator", "nohost",
+      "--num-processes", "2", "--process-id", "0"], "--coordinator: got 'nohost'"),
+    (["sweep", "{sweep:SWEEP_GRID}", "--out", "{tmp}/r", "--coordinator", "127.0.0.1:1",
+      "--num-processes", "2", "--process-id", "2"], "--process-id: got 2"),
     # ---------------------------------------------------------------- evaluate
     (["evaluate", "--run", "/nonexistent"], "no run.json"),
     (["evaluate", "--run", "{file}"], "no run.json"),
@@ -116,12 +154,14 @@ class Accepted(Exception):
 
 @pytest.fixture(autouse=True)
 def _no_real_work(monkeypatch):
-    from lapjax import render, training
+    from lapjax import driver, render, sweep, training
 
     def refuse(*a, **k):
         raise Accepted("the bad input was accepted")
 
     monkeypatch.setattr(training, "run_training", refuse)
+    monkeypatch.setattr(driver, "run_training", refuse)
+    monkeypatch.setattr(sweep, "run_sweep", refuse)
     monkeypatch.setattr(render, "save_episode_gif", refuse)
     monkeypatch.setattr(render, "save_state_figure", refuse)
 

@@ -1,13 +1,10 @@
-"""Presets as data, --set overrides, sweeps, and CLI error handling (exit 2)."""
-
-import json
+"""Presets as data, --set overrides, and CLI error handling (exit 2)."""
 
 import pytest
 
 from lapjax import presets
 from lapjax.cli import main
 from lapjax.errors import InputError
-from tiny_run import sweep_toml
 
 
 def test_paper_preset_is_design_section_7():
@@ -42,15 +39,11 @@ def test_seed_offset_numbers_the_runs():
                                                                 (3, 1, 6)]
 
 
-def test_sweep_files_parse(tmp_path):
-    for f in ("sweeps/lr_grid.toml", "sweeps/reward_shaping.toml"):
-        name, fixed, grid = presets.load_sweep(f)
-        assert name == "fast" and len(presets.grid_points(grid)) == 6
-        presets.apply_overrides(presets.preset(name), fixed)
-    bad = tmp_path / "bad.toml"
-    bad.write_text('[grid]\nhidden = [[8], [16]]\n')
-    with pytest.raises(InputError, match="static"):
-        presets.load_sweep(bad)
+def test_train_has_no_sweep_flag(capsys):
+    """One way to sweep: ``lapjax sweep FILE`` (tests/test_sweep.py); ``train --sweep`` is gone."""
+    with pytest.raises(SystemExit) as e:
+        main(["train", "--sweep", "sweeps/lr_grid.toml", "--out", "x"])
+    assert e.value.code == 2 and "unrecognized arguments: --sweep" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("argv, msg", [
@@ -58,37 +51,10 @@ def test_sweep_files_parse(tmp_path):
     (["train", "--set", "actor_lr=-0.001", "--out", "x"], "actor_lr: got -0.001"),
     (["train", "--seeds", "0", "--out", "x"], "--seeds: got 0"),
     (["train", "--descriptor", "nope", "--out", "x"], "--descriptor: got 'nope'"),
-    (["train", "--sweep", "nosuch.toml", "--out", "x"], "no such file"),
+    (["sweep", "nosuch.toml", "--out", "x"], "no such file"),
     (["evaluate", "--run", "/nonexistent"], "no run.json"),
 ])
 def test_bad_cli_values_exit_2(argv, msg, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert msg in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
-
-
-def test_cli_train_sweep_then_evaluate(tmp_path, capsys):
-    """A tiny 2-point grid x 1 seed through the CLI, then `lapjax evaluate --json`."""
-    sweep = tmp_path / "s.toml"
-    # the shared tiny static settings (one compiled program for the suite), one chunk
-    sweep.write_text(sweep_toml("actor_lr = [1e-4, 1e-3]", total_steps=160, eval_every=160))
-    out = tmp_path / "run"
-    assert main(["train", "--sweep", str(sweep), "--no-progress", "--out", str(out)]) == 0
-    for f in ("metrics.csv", "eval.csv", "summary.json", "curves.png", "run.json"):
-        assert (out / f).exists(), f
-    header = (out / "metrics.csv").read_text().splitlines()[0].split(",")
-    assert {"seed", "env_steps", "episode", "total_reward", "steps_to_target", "success"} <= set(header)
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["n_runs"] == 2 and [r["actor_lr"] for r in summary["runs"]] == [1e-4, 1e-3]
-    assert summary["device"]["backend"] == "cpu" and summary["device"]["count"] >= 1
-    for k in ("success_rate", "median_steps_to_target", "env_steps", "updates", "wall_s"):
-        assert k in summary["mean"] and k in summary["runs"][0]
-    capsys.readouterr()
-    assert main(["evaluate", "--run", str(out), "--n", "16", "--lesion-seed", "3", "--json"]) == 0
-    res = json.loads(capsys.readouterr().out)
-    assert res["n"] == 16 and len(res["runs"]) == 2
-    assert main(["evaluate", "--run", str(out), "--n", "16"]) == 0
-    table = capsys.readouterr().out.splitlines()[1:]  # header, 2 runs, mean: one column grid
-    assert len(table) == 4 and table[-1].lstrip().startswith("mean")
-    assert len({len(line) for line in table}) == 1
-    assert main(["train", "--sweep", str(sweep), "--no-progress", "--out", str(out)]) == 2

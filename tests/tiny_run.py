@@ -1,7 +1,7 @@
 """One tiny real-env training setting shared by the learner tests (tests only).
 
-Every test that trains LaparoscopeEnv through ``lapjax.training`` (checkpoints, the CLI
-sweep, the env smoke test) uses these same *static* choices, so the whole suite traces
+Every test that trains LaparoscopeEnv through ``lapjax.training`` (checkpoints, sweeps,
+the env smoke test) uses these same *static* choices, so the whole suite traces
 and compiles one chunk program and one evaluation program
 (:func:`lapjax.training.program_for` caches them per process).  Tests vary only what is
 not static: numeric hyperparameters and ``env.*`` weights (array leaves), the budget's
@@ -19,21 +19,3 @@ TINY = {"hidden": (16, 16), "action_layer": 0, "batch_norm": False, "init": "lec
 
 def tiny_settings(**kw) -> dict:
     return presets.apply_overrides(presets.preset("fast"), {**TINY, **kw})
-
-
-def sweep_toml(grid: str, **kw) -> str:
-    """A sweep file with TINY's static settings, 1 seed, and ``grid`` (TOML lines)."""
-    s = {**TINY, **kw}
-    s.pop("seeds")
-
-    def val(v):
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, str):
-            return f'"{v}"'
-        if isinstance(v, tuple):
-            return "[" + ", ".join(map(str, v)) + "]"
-        return str(v)
-
-    body = "\n".join(f"{k} = {val(v)}" for k, v in s.items())
-    return f'preset = "fast"\nseeds = 1\n[set]\n{body}\n[grid]\n{grid}\n'

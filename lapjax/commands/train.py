@@ -1,8 +1,10 @@
 """``lapjax train``: train DDPG/TD3 on randomized lesions (one vmapped program).
 
+One setting and its seeds; grids of hyperparameters and static choices are sweeps
+(``lapjax sweep FILE --out DIR``, :mod:`lapjax.sweep`).
+
     lapjax train --preset fast --out runs/fast
     lapjax train --preset paper --seeds 2 --total-steps 60000 --set actor_lr=1e-4 --out runs/p
-    lapjax train --sweep sweeps/lr_grid.toml --out runs/grid
     lapjax train --resume --out runs/fast          # continue a killed run
 """
 
@@ -22,7 +24,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--total-steps", type=int, default=None, help="env steps per seed")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override any preset key (repeatable), e.g. --set actor_lr=3e-4")
-    p.add_argument("--sweep", default=None, help="sweep file (TOML) whose [grid] is vmapped")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--out", required=True, help="run directory")
@@ -32,13 +33,7 @@ def resolve(args) -> tuple[dict, dict]:
     """(settings, grid) from the CLI flags; raises InputError on bad values."""
     from lapjax import presets
 
-    grid: dict = {}
-    sweep_preset, sweep_set = None, {}
-    if args.sweep:
-        sweep_preset, sweep_set, grid = presets.load_sweep(args.sweep)
-    name = args.preset or sweep_preset or "fast"
-    settings = presets.preset(name)
-    settings = presets.apply_overrides(settings, sweep_set, flag="--sweep [set]")
+    settings = presets.preset(args.preset or "fast")
     flags = {}
     if args.seeds is not None:
         flags["seeds"] = args.seeds
@@ -53,8 +48,7 @@ def resolve(args) -> tuple[dict, dict]:
             raise InputError(f"--{k.replace('_', '-')}: got {v}, allowed >= 1")
     settings = presets.apply_overrides(settings, flags, flag="flag")
     settings = presets.apply_overrides(settings, presets.parse_sets(args.set))
-    presets.validate({**settings, **{k: v for k, v in grid.items()}})
-    return settings, grid
+    return settings, {}
 
 
 def run(args) -> int:
@@ -65,7 +59,7 @@ def run(args) -> int:
     if Path(args.out).exists() and not Path(args.out).is_dir():
         raise InputError(f"--out: got {args.out!r}, allowed a run directory (it is a file)")
     explicit = any([args.preset, args.seeds, args.descriptor, args.reward, args.total_steps,
-                    args.set, args.sweep])
+                    args.set])
     if args.resume and not explicit:
         rec = training.read_run_record(args.out)
         settings, grid = dict(rec["settings"]), rec.get("grid", {})

@@ -1,0 +1,99 @@
+"""``lapjax sweep``: train a sweep file's groups x grid x seeds; ``lapjax sweep report``.
+
+    lapjax sweep sweeps/lr_grid.toml --out runs/lr_grid          # rerun: resumes
+    lapjax sweep FILE --out DIR --coordinator HOST:PORT --num-processes N --process-id I
+    lapjax sweep report runs/lr_grid [--json]
+
+A rerun of the same command continues the sweep (finished groups are skipped, an
+interrupted group resumes from its last checkpoint).  Runs are laid over every device;
+with ``--coordinator/--num-processes/--process-id`` (or, without them, inside a Slurm
+step of several tasks) every process joins one JAX distributed run over all their
+devices.  The file format is in :mod:`lapjax.sweep` and docs/INPUTS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from lapjax.errors import InputError
+
+
+class _Parser(argparse.ArgumentParser):
+    """Errors as InputError: the CLI prints one line and exits 2."""
+
+    def error(self, message: str):  # noqa: D401 - argparse API
+        raise InputError(message)
+
+
+def _train_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="lapjax sweep FILE", description=__doc__.splitlines()[0])
+    p.add_argument("--out", required=True, help="sweep directory (a rerun resumes it)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                   help="JAX distributed coordinator (process 0's host and a free port)")
+    p.add_argument("--num-processes", type=int, default=None, metavar="N")
+    p.add_argument("--process-id", type=int, default=None, metavar="I")
+    p.add_argument("--matmul-precision", default=None, choices=("default", "high", "highest"),
+                   help="as lapjax --matmul-precision")
+    return p
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
+    p.description = __doc__
+    p.add_argument("file", metavar="FILE", help="sweep file (TOML), or 'report' and DIR")
+    # the rest is parsed in run(): the flags of a sweep (--out DIR ...) or of a report
+    p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+
+
+def _report(rest: list[str]) -> int:
+    from lapjax import sweep_report
+
+    p = _Parser(prog="lapjax sweep report")
+    sweep_report.add_arguments(p)
+    if any(a in ("-h", "--help") for a in rest):
+        p.print_help()
+        return 0
+    return sweep_report.run(p.parse_args(rest))
+
+
+def run(args) -> int:
+    if args.file == "report":
+        return _report(args.rest)
+    p = _train_parser()
+    if any(a in ("-h", "--help") for a in args.rest):
+        p.print_help()
+        return 0
+    opts = p.parse_args(args.rest)
+    from pathlib import Path
+
+    from lapjax import driver
+
+    if Path(opts.out).exists() and not Path(opts.out).is_dir():
+        raise InputError(f"--out: got {opts.out!r}, allowed a sweep directory (it is a file)")
+
+    # before anything touches a device (the sweep file's validation may)
+    driver.distributed_init(opts.coordinator, opts.num_processes, opts.process_id)
+    if opts.matmul_precision is not None:
+        import jax
+
+        jax.config.update("jax_default_matmul_precision", opts.matmul_precision)
+    from lapjax import sweep
+
+    spec = sweep.load(args.file)
+    try:
+        summary = sweep.run_sweep(spec, opts.out, progress=not opts.no_progress)
+    except driver.NonFiniteLoss as e:
+        print(f"lapjax sweep: error: {e}", file=sys.stderr)
+        return 1
+    import jax
+
+    if jax.process_index() == 0:
+        skipped = sum(g["skipped"] for g in summary["groups"])
+        best = max(summary["groups"], key=lambda g: (g["success_rate"] == g["success_rate"],
+                                                     g["success_rate"]))  # NaN ranks last
+        print(f"{summary['n_groups']} group(s) x {summary['n_runs']} run(s)"
+              f"{f', {skipped} finished earlier' if skipped else ''}; best mean final success "
+              f"{best['success_rate']:.3f} ({best['name']}) -> {summary['results']}")
+    return 0

@@ -1,0 +1,422 @@
+"""Sweeps: many trainings from one TOML file, over every device and every host, resumable.
+
+A sweep file names a ``preset``, the number of ``seeds``, fixed overrides ``[set]``, a
+``[grid]`` of numeric hyperparameters (one vmapped axis: every grid point x every seed is
+a *run* of one compiled program) and ``[static]`` lists of static choices (descriptor,
+reward, hidden sizes, num_envs, total_steps ...: their Cartesian product is the set of
+*groups*, one compiled program each)::
+
+    preset = "fast"
+    seeds = 5
+    [set]
+    total_steps = 200000
+    [grid]
+    actor_lr = [3e-4, 1e-3]
+    [static]
+    descriptor = ["paper20", "fine"]
+    hidden = [[128, 128], [256, 256]]
+
+Rules (refused with :class:`lapjax.errors.InputError` naming the key): only those five
+top-level keys; ``preset`` is required; every key of the three tables is a known setting
+key (``lapjax.presets``) and appears in one table only; ``[grid]`` holds numeric keys
+(``NUMERIC`` or ``env.<field>``), each a non-empty list of numbers; ``[static]`` holds
+static keys (``STATIC`` except ``seeds``, which is the top-level key), each a non-empty
+list of distinct choices -- a numeric key is refused there, since its values belong on the
+vmapped axis of one program, not in separate compiled groups; ``hidden = [128, 256]``
+are two choices, ``(128,)`` and ``(256,)``.  Every group's resolved setting is validated
+(with every grid value) before anything is compiled.  Groups are numbered ``g000, g001,
+...`` in the product order of the ``[static]`` keys as written.
+
+:func:`run_sweep` writes::
+
+    DIR/sweep.json          the spec and every group's resolved setting
+    DIR/groups/gNNN/        each group a normal run directory (lapjax.driver): run.json,
+                            metrics.csv, eval.csv, summary.json, curves.png, checkpoints/
+    DIR/results.csv         one row per run x evaluation point (RESULT_FIELDS below)
+    DIR/metrics.csv         every group's per-episode rows, a ``group`` column first
+
+Rerunning the same sweep into the same DIR resumes it: finished groups (``summary.json``
+written) are skipped, an interrupted group continues from its last checkpoint
+(:func:`lapjax.driver.run_training` with ``resume``), and the files end exactly as an
+uninterrupted sweep's.  Runs are laid over every device of every process
+(:func:`lapjax.driver.run_mesh`).
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from lapjax import presets
+from lapjax.errors import InputError
+
+SWEEP_FORMAT = 1
+TOP_KEYS = ("preset", "seeds", "set", "grid", "static")
+
+# results.csv: these identify a row, then every setting key (sorted), then RESULT_FIELDS
+ID_FIELDS = ["group", "run", "seed"]
+RESULT_FIELDS = ["env_steps", "updates", "success_rate", "median_steps_to_target",
+                 "median_ratio_to_min", "total_reward", "final"]
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A validated sweep: ``seeds`` resolved (top level, else ``[set]``, else the preset),
+    ``fixed`` the ``[set]`` overrides without ``seeds``, grid values as floats."""
+
+    preset: str
+    seeds: int
+    fixed: dict = field(default_factory=dict)
+    grid: dict = field(default_factory=dict)  # key -> list of numbers (one vmapped axis)
+    static: dict = field(default_factory=dict)  # key -> list of static choices (groups)
+
+    def to_json(self) -> dict:
+        return _jsonable({"preset": self.preset, "seeds": self.seeds, "set": self.fixed,
+                          "grid": self.grid, "static": self.static})
+
+
+def _jsonable(x):
+    return json.loads(json.dumps(x, sort_keys=True))
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def spec_from_dict(d: dict) -> SweepSpec:
+    """A :class:`SweepSpec` from a dict with the TOML file's schema (``preset``,
+    ``seeds``, ``set``, ``grid``, ``static``); raises InputError naming the bad key."""
+    if not isinstance(d, dict):
+        raise InputError(f"sweep: got {type(d).__name__}, allowed a table of {', '.join(TOP_KEYS)}")
+    for k in d:
+        if k not in TOP_KEYS:
+            raise InputError(f"{k}: unknown key in a sweep file, allowed preset, seeds, [set], "
+                             "[grid], [static]")
+    if "preset" not in d:
+        raise InputError(f"preset: missing, allowed {', '.join(sorted(presets.PRESETS))}")
+    name = d["preset"]
+    if not isinstance(name, str) or name not in presets.PRESETS:
+        raise InputError(f"preset: got {name!r}, allowed {', '.join(sorted(presets.PRESETS))}")
+    tables = {}
+    for t in ("set", "grid", "static"):
+        v = d.get(t, {})
+        if not isinstance(v, dict):
+            raise InputError(f"{t}: got {v!r}, allowed a table ([{t}] with key = value lines)")
+        tables[t] = dict(v)
+    for a, b in itertools.combinations(("set", "grid", "static"), 2):
+        both = sorted(set(tables[a]) & set(tables[b]))
+        if both:
+            raise InputError(f"{both[0]}: got it in both [{a}] and [{b}], allowed one table")
+    fixed = tables["set"]
+    if "seeds" in d and "seeds" in fixed:
+        raise InputError("seeds: got it at the top level and in [set], allowed one of them")
+    seeds = d.get("seeds", fixed.pop("seeds", None))
+    fixed.pop("seeds", None)
+    if seeds is not None and (not isinstance(seeds, int) or isinstance(seeds, bool) or seeds < 1):
+        raise InputError(f"seeds: got {seeds!r}, allowed an integer >= 1")
+    base = presets.apply_overrides(presets.preset(name), fixed, flag="[set]")
+    if seeds is None:
+        seeds = base["seeds"]
+    known = presets.STATIC | presets.NUMERIC
+
+    grid = {}
+    for k, v in tables["grid"].items():
+        if k in presets.STATIC:
+            raise InputError(f"[grid] {k}: got a static key, allowed numeric hyperparameters "
+                             "or env.<field> (one vmapped axis); static choices go in [static]")
+        if k not in known and not k.startswith("env."):
+            raise InputError(f"[grid] {k}: unknown key, allowed {', '.join(sorted(presets.NUMERIC))}"
+                             " or env.<EnvParams field>")
+        if not isinstance(v, list) or not v or not all(_is_number(x) for x in v):
+            raise InputError(f"[grid] {k}: got {v!r}, allowed a non-empty list of numbers")
+        grid[k] = [float(x) for x in v]
+    static = {}
+    for k, v in tables["static"].items():
+        if k in presets.NUMERIC or k.startswith("env."):
+            raise InputError(f"[static] {k}: got a numeric hyperparameter, allowed static keys; "
+                             "numeric values go in [grid] (one vmapped axis, one compile)")
+        if k == "seeds":
+            raise InputError("[static] seeds: got it in [static], allowed the top-level seeds")
+        if k not in known:
+            raise InputError(f"[static] {k}: unknown key, allowed "
+                             f"{', '.join(sorted(presets.STATIC - {'seeds'}))}")
+        if not isinstance(v, list) or not v:
+            raise InputError(f"[static] {k}: got {v!r}, allowed a non-empty list of choices")
+        if any(x == y for x, y in itertools.combinations(v, 2)):
+            raise InputError(f"[static] {k}: got {v!r}, allowed distinct choices (a repeated "
+                             "choice would train the same group twice)")
+        static[k] = list(v)
+    spec = SweepSpec(preset=name, seeds=int(seeds), fixed=fixed, grid=grid, static=static)
+    groups(spec)  # every group (and every grid value) validated now, before any compile
+    return spec
+
+
+def load(path) -> SweepSpec:
+    """Read and validate a sweep file (TOML); raises InputError naming the key."""
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(f"FILE: got {str(path)!r}, allowed a TOML file (it is a directory)")
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"FILE: no such file {str(path)!r}") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"FILE: got {str(path)!r}, cannot be read ({e})") from None
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(f"FILE: {path} is not valid TOML: {e}") from None
+    return spec_from_dict(data)
+
+
+def group_choices(spec: SweepSpec) -> list[dict]:
+    """The ``[static]`` choice of every group, in product order (``[{}]``: one group)."""
+    return presets.grid_points(spec.static)
+
+
+def groups(spec: SweepSpec) -> list[dict]:
+    """Every group's resolved, validated setting (preset, ``[set]``, seeds, its
+    ``[static]`` choice); group ``i`` is ``DIR/groups/g{i:03d}``.  The ``[grid]`` is
+    shared by all groups (``spec.grid``)."""
+    base = presets.apply_overrides(presets.preset(spec.preset), spec.fixed, flag="[set]")
+    base = presets.apply_overrides(base, {"seeds": spec.seeds}, flag="seeds")
+    out = []
+    for choice in group_choices(spec):
+        s = presets.apply_overrides(base, choice, flag="[static]")
+        presets.validate({**s, **spec.grid})  # every grid value against this group
+        out.append(s)
+    return out
+
+
+def group_name(i: int) -> str:
+    return f"g{i:03d}"
+
+
+def n_runs(spec: SweepSpec) -> int:
+    """Runs per group: grid points x seeds."""
+    return len(presets.grid_points(spec.grid)) * spec.seeds
+
+
+# =========================================================================== results files
+
+def cell(v) -> str:
+    """A setting value as a results.csv cell: tuples ``128x128``, booleans ``true`` /
+    ``false``, floats their shortest round-trip repr."""
+    from lapjax.rundir import fmt
+
+    if isinstance(v, (list, tuple)):
+        return "x".join(str(x) for x in v)
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    return fmt(v)
+
+
+def setting_keys(spec: SweepSpec) -> list[str]:
+    """The setting columns of results.csv: every key of a group's setting and of the
+    grid, sorted."""
+    keys = set(spec.grid)
+    for s in groups(spec):
+        keys |= set(s)
+    return sorted(keys)
+
+
+def results_header(spec: SweepSpec) -> list[str]:
+    return ID_FIELDS + setting_keys(spec) + RESULT_FIELDS
+
+
+def _group_results(spec: SweepSpec, settings: dict, name: str, gdir: Path,
+                   keys: list[str]) -> list[list[str]]:
+    """results.csv rows of a finished group, from its run.json and eval.csv."""
+    from lapjax.program import updates_at
+
+    runs = json.loads((gdir / "run.json").read_text())["runs"]
+    rows = []
+    with open(gdir / "eval.csv", newline="") as fh:
+        for ev in csv.DictReader(fh):
+            run = runs[int(ev["run"])]
+            vals = {**settings, **{k: run[k] for k in spec.grid}}
+            env_steps = int(ev["env_steps"])
+            rows.append([name, ev["run"], ev["seed"]] + [cell(vals[k]) for k in keys] + [
+                ev["env_steps"], str(updates_at(settings, env_steps)), ev["success_rate"],
+                ev["median_steps_to_target"], ev["median_ratio_to_min"],
+                ev["mean_total_reward"], ev["final"]])
+    return rows
+
+
+def _group_metrics(name: str, gdir: Path) -> list[str]:
+    with open(gdir / "metrics.csv", newline="") as fh:
+        lines = fh.read().splitlines(keepends=True)
+    return [f"{name},{line}" for line in lines[1:]]
+
+
+def _write_header(path: Path, header: list[str]) -> None:
+    from lapjax.rundir import CSV_NEWLINE
+
+    path.write_text(",".join(header) + CSV_NEWLINE, newline="")
+
+
+def _append_group(out: Path, spec: SweepSpec, settings: dict, i: int, keys: list[str]) -> None:
+    from lapjax.rundir import CSV_NEWLINE
+
+    name = group_name(i)
+    gdir = out / "groups" / name
+    with open(out / "results.csv", "a", newline="") as fh:
+        csv.writer(fh, lineterminator=CSV_NEWLINE).writerows(
+            _group_results(spec, settings, name, gdir, keys))
+    with open(out / "metrics.csv", "a", newline="") as fh:
+        fh.write("".join(_group_metrics(name, gdir)))
+
+
+# =========================================================================== running
+
+def _group_done(gdir: Path) -> bool:
+    return (gdir / "summary.json").is_file()
+
+
+def _group_started(gdir: Path) -> bool:
+    d = gdir / "checkpoints"
+    return d.is_dir() and any(p.name.isdigit() for p in d.iterdir())
+
+
+def _decide(gdir: Path) -> int:
+    """0 fresh, 1 resume, 2 done -- decided by process 0 and sent to every process."""
+    import jax
+
+    state = 2 if _group_done(gdir) else 1 if _group_started(gdir) else 0
+    if jax.process_count() > 1:
+        import numpy as np
+        from jax.experimental import multihost_utils
+
+        state = int(np.asarray(multihost_utils.broadcast_one_to_all(np.int32(state))))
+    return state
+
+
+def _check_record(out: Path, record: dict) -> None:
+    p = out / "sweep.json"
+    if not p.is_file():
+        return
+    try:
+        saved = json.loads(p.read_text())
+    except json.JSONDecodeError as e:
+        raise InputError(f"--out: {p} is corrupt ({e}); use a new --out") from None
+    if saved != record:
+        a, b = saved.get("spec", {}), record["spec"]
+        diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k)) or ["format"]
+        raise InputError(f"--out: {out} holds another sweep (differs in: {', '.join(diff)}); "
+                         "rerun the same sweep file to resume it, or use a new --out")
+
+
+def run_sweep(spec: SweepSpec, out_dir, *, progress: bool = True, mesh=None,
+              max_chunks: int | None = None) -> dict:
+    """Train every group of ``spec`` into ``out_dir`` (resuming whatever is there) and
+    write results.csv / metrics.csv; returns a summary: ``n_groups``, ``n_runs`` (per
+    group), ``done`` (all groups finished), and per group its ``name``, ``static`` choice,
+    whether it was ``skipped`` (finished earlier) and its mean final ``success_rate``.
+
+    Every process of a multi-process run (:func:`lapjax.driver.distributed_init`) calls
+    this with the same arguments; process 0 writes the sweep's files.  ``mesh`` (default
+    every device) is passed to :func:`lapjax.driver.run_training`; ``max_chunks`` stops
+    after that many chunks in this call, over all groups (tests: a killed sweep).
+    """
+    import jax
+
+    from lapjax import driver, runlock
+    from lapjax.program import budget
+
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out: got {str(out)!r}, allowed a directory (it is a file)")
+    settings = groups(spec)
+    choices = group_choices(spec)
+    record = _jsonable({"format": SWEEP_FORMAT, "spec": spec.to_json(), "groups": [
+        {"name": group_name(i), "static": c, "settings": s}
+        for i, (c, s) in enumerate(zip(choices, settings))]})
+    writer = jax.process_index() == 0
+    lock = None
+    if writer:
+        out.mkdir(parents=True, exist_ok=True)
+        lock = runlock.acquire(out)
+    try:
+        _check_record(out, record)
+        keys = setting_keys(spec)
+        R = n_runs(spec)
+        steps = [budget(s).env_steps * R for s in settings]
+        done = [_group_done(out / "groups" / group_name(i)) for i in range(len(settings))]
+        if writer:
+            tmp = out / "sweep.json.tmp"  # atomic: other processes may be reading it
+            tmp.write_text(json.dumps(record, indent=1, sort_keys=True))
+            tmp.replace(out / "sweep.json")
+            _write_header(out / "results.csv", results_header(spec))
+            _write_header(out / "metrics.csv", ["group"] + _metric_fields())
+            for i, s in enumerate(settings):  # rebuilt from the finished groups, in order
+                if done[i]:
+                    _append_group(out, spec, s, i, keys)
+        bar = None
+        state = {"chunks": 0, "eval": None}
+        if progress and writer:
+            from tqdm import tqdm
+
+            bar = tqdm(total=sum(steps), initial=sum(x for x, d in zip(steps, done) if d),
+                       unit="step", desc=f"sweep {sum(done)}/{len(settings)} groups",
+                       dynamic_ncols=True)
+
+        def on_chunk(info):
+            state["chunks"] += 1
+            if bar is not None:
+                bar.update(info["env_steps"])
+                post = {"success": f"{info['success']:.2f}"}
+                if info["eval"] is not None:
+                    post["eval"] = f"{info['eval']:.2f}"
+                bar.set_postfix(post)
+
+        per = []
+        finished = True
+        for i, s in enumerate(settings):
+            name = group_name(i)
+            gdir = out / "groups" / name
+            how = _decide(gdir)
+            entry = {"name": name, "static": choices[i], "skipped": how == 2}
+            if how != 2:
+                left = None if max_chunks is None else max_chunks - state["chunks"]
+                if left is not None and left <= 0:
+                    finished = False
+                    break
+                try:
+                    summary = driver.run_training(s, spec.grid, gdir, resume=how == 1,
+                                                  progress=False, max_chunks=left, mesh=mesh,
+                                                  on_chunk=on_chunk)
+                except driver.Interrupted:
+                    if bar is not None:
+                        bar.close()
+                    raise driver.Interrupted(
+                        f"interrupted in group {name} after its last checkpoint; rerun the "
+                        f"same lapjax sweep command (--out {out}) to continue: finished "
+                        "groups are skipped") from None
+                if not summary:
+                    finished = False
+                    break
+                if writer:
+                    _append_group(out, spec, s, i, keys)
+                if bar is not None:
+                    bar.set_description(f"sweep {i + 1}/{len(settings)} groups")
+            else:
+                with open(gdir / "summary.json") as fh:
+                    summary = json.load(fh)
+            entry["success_rate"] = summary["mean"].get("success_rate", math.nan)
+            per.append(entry)
+        if bar is not None:
+            bar.close()
+        return {"n_groups": len(settings), "n_runs": R, "done": finished, "groups": per,
+                "results": str(out / "results.csv")}
+    finally:
+        if lock is not None:
+            lock.release()
+
+
+def _metric_fields() -> list[str]:
+    from lapjax.rundir import METRIC_FIELDS
+
+    return list(METRIC_FIELDS)
