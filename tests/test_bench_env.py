@@ -51,18 +51,13 @@ def test_cli_bench_env_json(capsys):
 
 
 def test_default_sizes_grow_on_an_accelerator():
-    from lapjax.bench import learner, sweep
+    from lapjax.bench import learner
 
     assert bench_env.default_sizes("cpu") == (1, 64, 1024, 4096, 16384)
     for accel in ("gpu", "tpu", "cuda", "rocm"):
         assert max(bench_env.default_sizes(accel)) == 2 ** 20
         assert learner.default_seeds(accel) == (1, 8, 32, 128, 512, 1024)
     assert learner.default_seeds("cpu") == (1, 8, 32)
-    # runs padded to a multiple of the device count: the smallest such multiple
-    for runs in range(1, 40):
-        for k in (1, 2, 3, 4, 8):
-            m = sweep.padded(runs, k)
-            assert m % k == 0 and runs <= m < runs + k
 
 
 def test_cli_bench_env_bad_sizes(capsys):

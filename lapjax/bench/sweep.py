@@ -3,9 +3,11 @@
 One setting (``--preset``, default ``fast``), its runs (seeds) vmapped in one program,
 for ``--runs`` (default 1, 8, 32, 128) runs, each laid over the first ``k`` devices
 for every ``k`` in ``--devices`` (default 1, 2, 4) that the machine has: the runs axis
-is sharded over a 1-D mesh (``NamedSharding(mesh, P("runs"))`` on every leaf of the
-training state and hyperparameters), and a run count that the device count does not
-divide is padded with extra runs, which are computed but not counted.  One run of the
+is laid over a 1-D mesh exactly as ``lapjax sweep`` lays it (:mod:`lapjax.driver`: every
+leaf of the training state and hyperparameters split along the mesh's ``runs`` axis, the
+vmapped chunk run per device under ``shard_map``; on one device the plain jitted
+program), and a run count that the device count does not divide is padded with extra
+runs, which are computed but not counted.  One run of the
 benchmark measures every case:
 
 * ``compile_s``: the chunk program's ahead-of-time compile (``lower(...).compile()``),
@@ -49,7 +51,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--devices", default=None,
                    help="comma-separated device counts (default 1,2,4; those not present are skipped)")
     p.add_argument("--iters", type=int, default=None,
-                   help="iterations per timed chunk (default 200, --small 4)")
+                   help="iterations per timed chunk (default 200 on an accelerator, 20 on a CPU, "
+                        "--small 4)")
     p.add_argument("--repeats", type=int, default=2, help="timed chunks per case, best kept")
     p.add_argument("--cpu-devices", type=int, default=4,
                    help="on a CPU with fewer devices, rerun in a subprocess with this many "
@@ -73,24 +76,16 @@ def _ints(text: str | None, default, flag: str) -> list[int]:
     return sorted(set(vals))
 
 
-def padded(runs: int, devices: int) -> int:
-    """Runs rounded up to a multiple of the device count (what the mesh holds)."""
-    return -(-runs // devices) * devices
-
-
-def _mesh(k: int):
-    import jax
-    from jax.sharding import AxisType
-
-    return jax.make_mesh((k,), ("runs",), axis_types=(AxisType.Auto,), devices=jax.devices()[:k])
-
-
 def _place(tree, mesh):
-    """Every leaf's leading (runs) axis over the mesh's ``runs`` axis."""
+    """Every leaf's leading (runs) axis over the mesh's runs axis -- the layout
+    :func:`lapjax.driver.shard_runs` gives host data, here from device arrays (no host
+    round trip of the replay buffers)."""
     import jax
     from jax.sharding import NamedSharding, PartitionSpec
 
-    return jax.device_put(tree, NamedSharding(mesh, PartitionSpec("runs")))
+    from lapjax.driver import RUNS_AXIS
+
+    return jax.device_put(tree, NamedSharding(mesh, PartitionSpec(RUNS_AXIS)))
 
 
 def measure(settings: dict, runs_list: list[int], devices_list: list[int], iters: int,
@@ -98,15 +93,17 @@ def measure(settings: dict, runs_list: list[int], devices_list: list[int], iters
     """Time every (runs, devices) case present on this machine; the result dict."""
     import jax
     import jax.numpy as jnp
+    import numpy as np
 
-    from lapjax import presets, training
+    from lapjax import driver, presets, training
 
     n_dev = jax.device_count()
     s = presets.apply_overrides(settings, {"warmup_steps": 0,
                                            "chunk_steps": iters * settings["num_envs"]})
-    cases = [(n, k) for k in devices_list if k <= n_dev for n in runs_list]
+    meshes = {k: driver.run_mesh(jax.devices()[:k]) for k in devices_list if k <= n_dev}
+    cases = [(n, k) for k in meshes for n in runs_list]
     skipped = [k for k in devices_list if k > n_dev]
-    n_max = max([padded(n, k) for n, k in cases], default=1)
+    n_max = max([driver.padded_count(n, meshes[k]) for n, k in cases], default=1)
     s_max = presets.apply_overrides(s, {"seeds": n_max})
     env, cfg, prog = training.program_for(s_max)
     runs_max = training.run_table(s_max, [{}])
@@ -114,7 +111,6 @@ def measure(settings: dict, runs_list: list[int], devices_list: list[int], iters
     t0 = time.perf_counter()
     state_max = jax.block_until_ready(prog.init(training._run_keys(runs_max), hp_max))
     init_s = time.perf_counter() - t0
-    start = jnp.int32(0)
     rows, skipped_time = [], []
     t_start, last = time.perf_counter(), 0.0
     for n, k in cases:
@@ -122,20 +118,28 @@ def measure(settings: dict, runs_list: list[int], devices_list: list[int], iters
             skipped_time.append({"runs": n, "devices": k})
             continue
         t_case = time.perf_counter()
-        m = padded(n, k)
-        mesh = _mesh(k)
-        take = lambda x: x[:m]  # noqa: E731
-        hp = _place(jax.tree.map(take, hp_max), mesh)
-        state = _place(jax.tree.map(lambda x: jnp.array(x[:m]), state_max), mesh)
+        mesh = meshes[k]
+        m = driver.padded_count(n, mesh)
+        take = lambda x: jnp.array(x[:m])  # noqa: E731 - a copy: the chunk donates its state
+        if k == 1:  # one device: the plain jitted program, as lapjax sweep runs it there
+            hp, state = jax.tree.map(take, hp_max), jax.tree.map(take, state_max)
+            chunk_fn = prog.chunk
+            it = lambda i: jnp.int32(i)  # noqa: E731
+        else:  # the sweep driver's shard_map program over a mesh of the first k devices
+            hp = _place(jax.tree.map(take, hp_max), mesh)
+            state = _place(jax.tree.map(take, state_max), mesh)
+            chunk_fn = driver.sharded_program(prog.trainer, mesh).chunk
+            it = lambda i: driver.replicate(np.int32(i), mesh)  # noqa: E731
         t0 = time.perf_counter()
-        chunk = prog.chunk.lower(state, hp, start).compile()
+        chunk = chunk_fn.lower(state, hp, it(0)).compile()
         compile_s = time.perf_counter() - t0
-        state, out = chunk(state, hp, start)  # warm-up
+        state, out = chunk(state, hp, it(0))  # warm-up
         jax.block_until_ready(out)
         best = float("inf")
         for r in range(repeats):
+            start_r = it((r + 1) * cfg.chunk_iters)
             t0 = time.perf_counter()
-            state, out = chunk(state, hp, jnp.int32((r + 1) * cfg.chunk_iters))
+            state, out = chunk(state, hp, start_r)
             jax.block_until_ready(out)
             best = min(best, time.perf_counter() - t0)
         steps = cfg.chunk_iters * cfg.num_envs * n
@@ -204,7 +208,8 @@ def run(args: argparse.Namespace) -> int:
 
     runs_list = _ints(args.runs, SMALL_RUNS if args.small else RUNS, "--runs")
     devices_list = _ints(args.devices, SMALL_DEVICES if args.small else DEVICES, "--devices")
-    iters = args.iters if args.iters is not None else (4 if args.small else 200)
+    iters = (args.iters if args.iters is not None else 4 if args.small
+             else 20 if jax.default_backend() == "cpu" else 200)
     for flag, v in (("--iters", iters), ("--repeats", args.repeats)):
         if v < 1:
             raise InputError(f"{flag}: got {v}, allowed >= 1")
