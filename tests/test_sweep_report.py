@@ -283,3 +283,39 @@ def test_seed_offsets_merge_into_one_setting_and_per_eval_columns_are_not_settin
     assert len(res["settings"]) == 1 and res["settings"][0]["seed_values"] == [0, 1, 2, 3, 4]
     assert "p90_steps_to_target" not in res["fixed"] and "seed_offset" not in res["fixed"]
     assert res["settings"][0]["final_success"]["iqm"] == pytest.approx((0.9 + 0.96 + 0.97) / 3)
+
+
+@pytest.mark.parametrize("name", ["lr_grid", "reward_shaping", "paper_descriptors"])
+def test_shipped_sweep_files_load_and_their_headers_say_the_run_count(name):
+    import re
+    from pathlib import Path
+
+    from lapjax import rewards, sweep
+
+    path = Path(__file__).resolve().parents[1] / "sweeps" / f"{name}.toml"
+    spec = sweep.load(path)
+    text = path.read_text()
+    total = sweep.n_runs(spec) * len(sweep.groups(spec))
+    assert re.search(rf"= {total} runs", text), f"{name}: the header should say {total} runs"
+    assert f"lapjax sweep sweeps/{name}.toml --out runs/{name}" in text
+    assert f"lapjax sweep report runs/{name}" in text
+    if name == "reward_shaping":  # every reward of lapjax.rewards
+        assert sorted(spec.static["reward"]) == rewards.names()
+    if name == "paper_descriptors":
+        assert spec.preset == "paper" and spec.seeds == 10
+        assert spec.static["descriptor"] == ["joints", "paper20"]
+        assert "2000 episodes x 600 steps = 1,200,000 env steps" in text
+
+
+def test_through_the_cli_json_is_all_of_stdout_and_bad_input_exits_2(tmp_path, capsys):
+    from lapjax.cli import main
+
+    d = write_results(tmp_path / "s")
+    assert main(["sweep", "report", str(d), "--json", "--no-plot"]) == 0
+    out = capsys.readouterr()
+    assert json.loads(out.out)["settings"][0]["rank"] == 1
+    for argv in ([str(tmp_path / "nowhere")], [str(d), "--target", "0"], [str(d), "--target", "x"]):
+        assert main(["sweep", "report", *argv]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and err.startswith("lapjax sweep: error:")
+        assert "Traceback" not in err
