@@ -164,7 +164,7 @@ def load_results(sweep_dir) -> tuple[list[str], dict[str, list[str]], list[dict]
             raise InputError(f"{RESULTS}: got two rows at the same env_steps for run {run['run']} of "
                              f"group {run['group']}, allowed one row per run and evaluation")
         last = np.flatnonzero(arr["final"] == 1.0)
-        if last.size and last[-1] != xs.size - 1:
+        if last.size and (last.size > 1 or last[0] != xs.size - 1):
             raise InputError(f"{RESULTS}: got final = 1 before the last evaluation of run {run['run']} "
                              f"of group {run['group']}, allowed final = 1 on its last evaluation")
         runs.append({"group": run["group"], "run": run["run"], "seed": run["seed"],

@@ -215,6 +215,9 @@ def _bad(tmp_path, text: str):
     ("empty", "empty"), ("header_only", "no rows"), ("no_column", "success_rate"),
     ("ragged", "fields"), ("not_a_number", "success_rate"), ("rate_above_one", "success_rate"),
     ("binary", "results.csv"), ("target", "--target"), ("duplicate_seed", "seed"),
+    ("negative_steps", "env_steps"), ("final_not_01", "final"), ("final_early", "final = 1"),
+    ("same_steps", "same env_steps"), ("two_seeds_one_run", "one seed per run"),
+    ("report_is_a_file", "DIR/report"),
 ])
 def test_bad_inputs_raise_one_line_input_errors(tmp_path, case, needle):
     good = write_results(tmp_path / "good")
@@ -258,6 +261,17 @@ def test_bad_inputs_raise_one_line_input_errors(tmp_path, case, needle):
             r[cols.index("seed")] = "0"
         _bad(tmp_path, "\n".join(lines[:9] + [",".join(r) for r in second]) + "\n")
         needle = "seed 0 twice"
+    elif case in ("negative_steps", "final_not_01", "final_early", "same_steps", "two_seeds_one_run"):
+        cols = header.split(",")
+        lines = [ln.split(",") for ln in text.splitlines()]
+        col, row, value = {"negative_steps": ("env_steps", 1, "-5"), "final_not_01": ("final", 1, "2"),
+                           "final_early": ("final", 1, "1"), "same_steps": ("env_steps", 2, "10000"),
+                           "two_seeds_one_run": ("seed", 2, "7")}[case]
+        lines[row][cols.index(col)] = value
+        _bad(tmp_path, "\n".join(",".join(r) for r in lines) + "\n")
+    elif case == "report_is_a_file":
+        d = good
+        (good / "report").write_text("x")
     with pytest.raises(InputError) as e:
         sweep_report.run(_args(d, "--no-plot", *extra))
     msg = str(e.value)
