@@ -355,9 +355,17 @@ def _plot(out: Path, settings: list[dict], target: float, level: float) -> list[
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    colour = {s["label"]: colours[i % len(colours)] for i, s in
-              enumerate(sorted(settings, key=lambda s: s["rank"]))}
+    def palette(n: int) -> list:
+        """n distinguishable colours: tab10 / tab20, a sampled colormap beyond 20."""
+        if n <= 10:
+            return [plt.cm.tab10(i) for i in range(n)]
+        if n <= 20:
+            return [plt.cm.tab20(i) for i in range(n)]
+        return [plt.cm.turbo(x) for x in np.linspace(0.03, 0.97, n)]
+
+    ranked = sorted(settings, key=lambda s: s["rank"])
+    colour = dict(zip((s["label"] for s in ranked), palette(len(ranked))))
+    style = {s["label"]: ("-", "--", ":", "-.")[(i // 10) % 4] for i, s in enumerate(ranked)}
     small = 7 if len(settings) > 8 else 9
     paths = []
 
@@ -371,7 +379,7 @@ def _plot(out: Path, settings: list[dict], target: float, level: float) -> list[
         # the columns that name the group (equal within it) title the panel; the rest label lines
         common = [c for c in members[0]["setting"]
                   if len({s["setting"][c] for s in members}) == 1] if len(groups) > 1 else []
-        for s in members:
+        for s, col in zip(members, palette(len(members))):
             line = ", ".join(f"{c}={v}" for c, v in s["setting"].items() if c not in common)
             curves = s["_curves"]
             xs = np.unique(np.concatenate([c["env_steps"] for c in curves]))
@@ -382,8 +390,8 @@ def _plot(out: Path, settings: list[dict], target: float, level: float) -> list[
             m = np.array([stats.iqm(ys[have[:, j], j]) for j in range(xs.size)])
             lo = np.array([ys[have[:, j], j].min() for j in range(xs.size)])
             hi = np.array([ys[have[:, j], j].max() for j in range(xs.size)])
-            ax.plot(xs, 100 * m, marker="o", ms=3, color=colour[s["label"]], label=line or s["label"])
-            ax.fill_between(xs, 100 * lo, 100 * hi, color=colour[s["label"]], alpha=0.2)
+            ax.plot(xs, 100 * m, marker="o", ms=3, color=col, label=line or s["label"])
+            ax.fill_between(xs, 100 * lo, 100 * hi, color=col, alpha=0.2)
         ax.axhline(100 * target, color="grey", ls=":", lw=1)
         ax.set(xlabel="env steps", ylabel="eval success %", ylim=(-2, 102),
                title=", ".join(f"{c}={members[0]['setting'][c]}" for c in common) or
@@ -394,12 +402,11 @@ def _plot(out: Path, settings: list[dict], target: float, level: float) -> list[
     fig.suptitle("Evaluation success vs env steps (IQM over seeds; band: min-max over seeds)")
     fig.tight_layout()
     paths.append(out / FIGURES[0])
-    fig.savefig(paths[-1], dpi=110)
+    fig.savefig(paths[-1], dpi=110, bbox_inches="tight")
     plt.close(fig)
 
     # final success with CI bars, rank order top to bottom
-    ranked = sorted(settings, key=lambda s: s["rank"])
-    fig, ax = plt.subplots(figsize=(7.5, 0.9 + 0.35 * len(ranked)))
+    fig, ax = plt.subplots(figsize=(9.0, 1.2 + 0.3 * len(ranked)))
     y = np.arange(len(ranked))[::-1]
     for yi, s in zip(y, ranked):
         fs = s["final_success"]
@@ -413,11 +420,11 @@ def _plot(out: Path, settings: list[dict], target: float, level: float) -> list[
             ax.plot(100 * fs["iqm"], yi, "o", color=colour[s["label"]])
     ax.set_yticks(y, [s["label"] for s in ranked], fontsize=small)
     ax.axvline(100 * target, color="grey", ls=":", lw=1)
-    ax.set(xlabel=f"final eval success % (IQM, {round(100 * level)}% stratified-bootstrap CI; x: seeds)",
-           xlim=(-2, 102))
+    ax.set(xlabel=f"final eval success %\n(dot: IQM; bar: {round(100 * level)}% stratified-bootstrap CI; "
+                  "x: seeds)", xlim=(-2, 102))
     fig.tight_layout()
     paths.append(out / FIGURES[1])
-    fig.savefig(paths[-1], dpi=110)
+    fig.savefig(paths[-1], dpi=110, bbox_inches="tight")
     plt.close(fig)
 
     # performance profile
@@ -425,7 +432,7 @@ def _plot(out: Path, settings: list[dict], target: float, level: float) -> list[
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
     for s in ranked:
         ax.step(taus, stats.performance_profile(s["final_success"]["per_seed"], taus), where="post",
-                color=colour[s["label"]], label=s["label"])
+                color=colour[s["label"]], ls=style[s["label"]], label=s["label"])
     ax.set(xlabel="tau (final eval success rate)", ylabel="fraction of runs with success > tau",
            ylim=(-0.02, 1.02), title="Performance profile (final eval success)")
     ax.legend(fontsize=small, loc="upper left", bbox_to_anchor=(1.01, 1.0))
