@@ -23,19 +23,23 @@ in 3.5 minutes; width, not more steps, was what helped (128x128 at 1.6M: 93.1 %)
 ``efficient`` is lapjax's sample-efficient setting: ``fast``'s TD3 with hindsight goal
 relabeling (``replay = "her"``, ``her_ratio`` 0.8, :mod:`lapjax.agents.her`), LayerNorm
 critics, an update-to-data ratio of 1 (16 updates per vector step of 16 envs), a
-128x128 network, the Polyak-averaged actor evaluated (``eval_actor = "target"``) and a
-100k-env-step budget, warm-up (2,000 steps) included.  Its target is >= 95 % evaluation
-success within 100k env steps; ``lapjax bench sample-efficiency`` measures it against
-its ablations, ``fast``, the paper's DDPG and brax's SAC/PPO (README "Results").
-Measured there (5 seeds, 100k env steps): 88.4 % median final success (84.0-89.0 %),
-median steps to target 1.06x the IK minimum -- the 95 % target is not reached; without
-relabeling 86.7 % (1.10x), at fast's update ratio 1/16 13.3 %; ``fast`` itself 70.0 %,
-brax's SAC 45.8 %, PPO 40.6 % at the same budget.
-Exploratory single runs that chose it (seed 0 unless noted, eval on 1000 lesions, 100k
-env steps): 256x256 at update-to-data 1/2 without LayerNorm 89.8 %, with LayerNorm and
-the target actor 91.1 %, plus lr decay to 0.1 and noise decay to 0.3 82.2 %; at 70k env
-steps 128x128 at ratio 1 reached 90.4 / 85.6 % (seeds 0 / 1, target-policy noise 0.2)
-and 86.1 / 85.7 % with target-policy noise 0.1.
+128x128 network, the Polyak-averaged actor evaluated (``eval_actor = "target"``), the
+``"log"`` reward (the paper reward with each distance on a log scale of its tolerance,
+:mod:`lapjax.rewards`) and a 100k-env-step budget, warm-up (2,000 steps) included.  Its
+target is >= 95 % evaluation success within 100k env steps in 4 of 5 seeds;
+``lapjax bench sample-efficiency`` measures it (README "Results").
+Measured there (2026-12-16, 5 seeds, 100k env steps, 1000 lesions): 92.9 % median final
+success (85.3-96.0 %), 90 % reached by 4 of 5 seeds (median 80k env steps), 95 % by 1
+(seed 0, at 90k), median steps to target 1.02x the IK minimum -- the 4-of-5 target is not
+met.  With the paper reward instead (2026-12-14, same seeds): 88.4 % (84.0-89.0 %), 90 %
+by 1 seed, 1.06x; without relabeling 86.7 % (1.10x), at fast's update ratio 1/16 13.3 %;
+``fast`` itself 70.0 %, brax's SAC 45.8 %, PPO 40.6 % at the same budget.
+Exploratory single runs that chose it (paper reward, seed 0 unless noted, eval on 1000
+lesions, 100k env steps): 256x256 at update-to-data 1/2 without LayerNorm 89.8 %, with
+LayerNorm and the target actor 91.1 %, plus lr decay to 0.1 and noise decay to 0.3
+82.2 %; at 70k env steps 128x128 at ratio 1 reached 90.4 / 85.6 % (seeds 0 / 1,
+target-policy noise 0.2) and 86.1 / 85.7 % with target-policy noise 0.1.  ``fast`` with
+the log reward (2 seeds) reached 72 / 75 % at 100k and 80 / 79 % at 150k env steps.
 """
 
 from __future__ import annotations
