@@ -570,18 +570,21 @@ def _restore(out, prog, keys_host, hp_host, where: _Placement):
     from lapjax import checkpoint as ckpt
 
     B = where.n_runs
-    saved = ckpt.read_meta(out).get("padded_runs", B)
+    meta0 = ckpt.read_meta(out)
+    saved = meta0.get("padded_runs", B)
     like = jax.eval_shape(prog.init, pad_runs(keys_host, saved), pad_runs(hp_host, saved))
+    # orbax restores another writer's layout (device or process count) only into a target
+    # sharding: the runs axis where the count allows, else whole arrays
     sharding = None
-    if jax.process_count() > 1:  # orbax reads each process's shards into global arrays
+    if where.sharded:
         spec = PartitionSpec(RUNS_AXIS) if saved % where.mesh.size == 0 else PartitionSpec()
         sharding = NamedSharding(where.mesh, spec)
+    elif "padded_runs" in meta0:  # written sharded, read on one device
+        sharding = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
     state, meta, _ = ckpt.restore(out, like, sharding=sharding)
     if not where.sharded:
-        state = jax.tree.map(jnp.asarray, state)
-        if saved != B:
-            state = jax.tree.map(lambda x: x[:B], state)
-    elif sharding is None or saved != where.padded or sharding.spec != PartitionSpec(RUNS_AXIS):
+        state = jax.tree.map(lambda x: jnp.asarray(x[:B]), state)
+    elif saved != where.padded or sharding.spec != PartitionSpec(RUNS_AXIS):
         state = where.place(to_host(state, B))
     return state, meta
 

@@ -89,10 +89,14 @@ def load_run(run_dir, step: int | None = None):
     hp = build_hparams(settings, env, runs)
     like = jax.eval_shape(prog.init, run_keys(runs), hp)
     # a checkpoint of a sharded run holds its runs padded to the device count that wrote it
-    saved = ckpt.read_meta(run_dir, step).get("padded_runs", len(runs))
+    meta = ckpt.read_meta(run_dir, step)
+    saved = meta.get("padded_runs", len(runs))
     if saved != len(runs):
         like = jax.tree.map(lambda s: jax.ShapeDtypeStruct((saved,) + s.shape[1:], s.dtype), like)
-    state, _, _ = ckpt.restore(run_dir, like, step)
+    # a sharded writer's layout (other devices or processes) is read onto this device
+    sharding = (jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+                if "padded_runs" in meta else None)
+    state, _, _ = ckpt.restore(run_dir, like, step, sharding=sharding)
     state = jax.tree.map(lambda x: jnp.asarray(x[:len(runs)]), state)
     return settings, runs, env, prog, hp, state
 
