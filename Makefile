@@ -20,7 +20,7 @@ demo: install
 	$(BIN)/lapjax demo --out runs/demo
 
 test: install-dev
-	MPLBACKEND=Agg $(BIN)/python -m pytest -q
+	MPLBACKEND=Agg $(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 bench: install
 	$(BIN)/lapjax bench planner
