@@ -7,3 +7,16 @@ from hypothesis import settings  # noqa: E402
 
 settings.register_profile("ci", max_examples=25, deadline=None, derandomize=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+# The longest test files first (measured serially: each takes minutes, mostly compiling),
+# so that `make test`'s two xdist workers (--dist loadfile) start them at once instead of
+# one of them running last on its own; the order inside a file is kept.
+_LONGEST_FIRST = [
+    "test_bench_sample_efficiency.py", "test_gpu_script.py", "test_notebooks.py",
+    "test_checkpoint.py", "test_sweep.py", "test_sweep_multiprocess.py", "test_json_output.py",
+]
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(_LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
