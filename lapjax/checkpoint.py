@@ -95,12 +95,18 @@ def _describe(tree) -> dict[str, tuple]:
             for p, x in leaves}
 
 
-def read_meta(run_dir: Path, step: int | None = None) -> dict:
-    """The ``meta`` JSON of checkpoint ``step`` (default: the latest)."""
-    run_dir = Path(run_dir)
+def _step_or_latest(run_dir: Path, step: int | None) -> int:
+    """``step``, or the latest saved one; CheckpointError when there is none."""
     step = latest_step(run_dir) if step is None else step
     if step is None:
         raise CheckpointError(f"no checkpoint found under {run_dir / 'checkpoints'}")
+    return step
+
+
+def read_meta(run_dir: Path, step: int | None = None) -> dict:
+    """The ``meta`` JSON of checkpoint ``step`` (default: the latest)."""
+    run_dir = Path(run_dir)
+    step = _step_or_latest(run_dir, step)
     mngr = _manager(run_dir)
     try:
         return mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
@@ -119,9 +125,7 @@ def restore(run_dir: Path, like: Any, step: int | None = None,
     ``sharding`` (a ``jax.sharding.Sharding``, e.g. the runs axis over every process's
     devices) restores every leaf as a global array laid out so; default: host arrays."""
     run_dir = Path(run_dir)
-    step = latest_step(run_dir) if step is None else step
-    if step is None:
-        raise CheckpointError(f"no checkpoint found under {run_dir / 'checkpoints'}")
+    step = _step_or_latest(run_dir, step)
     mngr = _manager(run_dir)
     try:
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)

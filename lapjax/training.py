@@ -52,8 +52,3 @@ from lapjax.rundir import (  # noqa: F401
     load_run_policy,
     read_run_record,
 )
-
-# the older private spellings the benchmarks use
-_run_keys = run_keys
-_check_finite = check_finite
-_episode_rows = episode_rows

@@ -84,7 +84,7 @@ def _case(name: str, settings: dict, seeds: int, iters: int) -> dict:
            "num_envs": cfg.num_envs, "buffer_size": cfg.buffer_size, "seeds": seeds}
     try:
         t0 = time.time()
-        st = prog.init(training._run_keys(runs), hp)
+        st = prog.init(training.run_keys(runs), hp)
         st, out = prog.chunk(st, hp, jnp.int32(0))
         jax.block_until_ready(out)
         compile_s = time.time() - t0

@@ -156,7 +156,7 @@ def run_lapjax(method: str, settings: dict, *, seeds: int, eval_every: int, eval
     env, cfg, prog = training.program_for(s)
     runs = training.run_table(s, [{}])
     hp = training.build_hparams(s, env, runs)
-    keys = training._run_keys(runs)
+    keys = training.run_keys(runs)
     ekeys = eval_keys(lesion_seed, eval_n)
     ep_len = int(s["episode_length"])
 
@@ -180,10 +180,10 @@ def run_lapjax(method: str, settings: dict, *, seeds: int, eval_every: int, eval
         t1 = time.perf_counter()
         state, out = chunks[bud.iters_of(c)](state, hp, jnp.int32(c * cfg.chunk_iters))
         out = jax.device_get(out)
-        training._check_finite(out, runs, c * cfg.chunk_iters, n_env)
+        training.check_finite(out, runs, c * cfg.chunk_iters, n_env)
         ev = jax.device_get(eval_c(training.policy_params(state, s), hp, ekeys))
         wall += time.perf_counter() - t1
-        episodes += [[method] + row[1:] for row in training._episode_rows(
+        episodes += [[method] + row[1:] for row in training.episode_rows(
             out, runs, c * cfg.chunk_iters, n_env, counts)]
         env_steps = np.asarray(state.env_steps)
         updates = np.asarray(state.updates)

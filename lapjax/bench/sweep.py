@@ -109,7 +109,7 @@ def measure(settings: dict, runs_list: list[int], devices_list: list[int], iters
     runs_max = training.run_table(s_max, [{}])
     hp_max = training.build_hparams(s_max, env, runs_max)
     t0 = time.perf_counter()
-    state_max = jax.block_until_ready(prog.init(training._run_keys(runs_max), hp_max))
+    state_max = jax.block_until_ready(prog.init(training.run_keys(runs_max), hp_max))
     init_s = time.perf_counter() - t0
     rows, skipped_time = [], []
     t_start, last = time.perf_counter(), 0.0
