@@ -101,6 +101,12 @@ PAPER: dict = {
     "target_noise_clip": 0.5,
     "her_ratio": 0.0,  # replay "her": fraction of sampled transitions given a hindsight goal
     "layer_norm": False,  # LayerNorm after every critic hidden layer
+    # actor smoothness penalties (CAPS, lapjax.agents.ddpg.DDPG.actor_loss): static switch,
+    # numeric weights (a sweep grid may vary them) and the spatial perturbation std
+    "action_smoothing": False,
+    "smooth_temporal": 0.0,
+    "smooth_spatial": 0.0,
+    "smooth_sigma": 0.05,
 }
 
 FAST: dict = {
@@ -154,7 +160,7 @@ PRESETS: dict[str, dict] = {"paper": PAPER, "fast": FAST, "efficient": EFFICIENT
 
 STATIC = {
     "descriptor", "reward", "episode_length", "hidden", "action_layer", "batch_norm",
-    "init", "td3", "policy_delay", "layer_norm", "exploration", "num_envs", "batch_size",
+    "init", "td3", "policy_delay", "layer_norm", "action_smoothing", "exploration", "num_envs", "batch_size",
     "buffer_size", "replay", "updates_per_iter", "update_every", "warmup_steps",
     "task_pool", "total_steps", "chunk_steps", "seeds", "seed_offset", "eval_n", "eval_every",
     "lesion_seed", "eval_actor",
@@ -163,18 +169,19 @@ NUMERIC = {
     "actor_lr", "critic_lr", "tau", "gamma", "critic_l1", "critic_l2", "actor_l2",
     "eps_start", "eps_end", "eps_decay_episodes", "noise_std", "target_noise",
     "target_noise_clip", "lr_final", "noise_final", "ou_theta", "her_ratio",
+    "smooth_temporal", "smooth_spatial", "smooth_sigma",
 }
 
 _INT_MIN1 = {"episode_length", "num_envs", "batch_size", "buffer_size", "updates_per_iter",
              "update_every", "total_steps", "chunk_steps", "seeds", "eval_n", "eval_every",
              "policy_delay"}
 _INT_MIN0 = {"action_layer", "warmup_steps", "task_pool", "lesion_seed", "seed_offset"}
-_BOOL = {"batch_norm", "td3", "layer_norm"}
+_BOOL = {"batch_norm", "td3", "layer_norm", "action_smoothing"}
 _CHOICES = {"init": ("paper", "lecun"), "exploration": ("eps", "gaussian", "ou"),
             "replay": ("brax", "ring", "her"), "eval_actor": ("online", "target")}
 _POSITIVE = {"actor_lr", "critic_lr", "tau", "target_noise_clip"}
 _NONNEG = {"critic_l1", "critic_l2", "actor_l2", "eps_decay_episodes", "noise_std",
-           "target_noise"}
+           "target_noise", "smooth_temporal", "smooth_spatial", "smooth_sigma"}
 _UNIT = {"eps_start", "eps_end", "tau", "lr_final", "noise_final", "her_ratio"}
 _POSITIVE_UNIT = {"ou_theta"}
 
@@ -273,6 +280,15 @@ def validate(s: dict) -> dict:
                 if k == "gamma" and not (0 <= x < 1):
                     raise InputError(f"gamma: got {x}, allowed 0 <= gamma < 1")
             s[k] = float(v) if not isinstance(v, (list, tuple)) else v
+    if s.get("action_smoothing") and s.get("batch_norm"):
+        raise InputError("action_smoothing: got true with batch_norm = true; the smoothness "
+                         "terms need batch_norm = false")
+    if not s.get("action_smoothing", False):
+        for k in ("smooth_temporal", "smooth_spatial"):
+            vals = s.get(k, 0.0)
+            if any(x != 0 for x in (vals if isinstance(vals, (list, tuple)) else [vals])):
+                raise InputError(f"{k}: got {vals}, which needs action_smoothing = true "
+                                 "(without it the smoothness terms are not computed)")
     if s.get("action_layer", 0) > len(s.get("hidden", ())):
         raise InputError(
             f"action_layer: got {s['action_layer']}, allowed 0..{len(s['hidden'])} (len(hidden))"

@@ -410,7 +410,8 @@ def build_config(settings: dict) -> TrainConfig:
     spec = NetworkSpec(hidden=tuple(settings["hidden"]), action_layer=settings["action_layer"],
                        batch_norm=settings["batch_norm"], init=settings["init"],
                        td3=settings["td3"], policy_delay=settings["policy_delay"],
-                       layer_norm=settings.get("layer_norm", False))
+                       layer_norm=settings.get("layer_norm", False),
+                       action_smoothing=settings.get("action_smoothing", False))
     return TrainConfig(
         network=spec, exploration=settings["exploration"], num_envs=n,
         batch_size=settings["batch_size"], buffer_size=settings["buffer_size"],
@@ -421,7 +422,9 @@ def build_config(settings: dict) -> TrainConfig:
 
 
 _UPDATE_KEYS = ("actor_lr", "critic_lr", "tau", "gamma", "critic_l1", "critic_l2", "actor_l2",
-                "target_noise", "target_noise_clip")
+                "target_noise", "target_noise_clip", "smooth_temporal", "smooth_spatial", "smooth_sigma")
+#: keys added after run directories were first written: their value where a run.json lacks them
+_LATER_DEFAULTS = {"smooth_temporal": 0.0, "smooth_spatial": 0.0, "smooth_sigma": 0.05}
 
 
 def run_table(settings: dict, grid_pts: list[dict]) -> list[dict]:
@@ -438,7 +441,9 @@ def run_table(settings: dict, grid_pts: list[dict]) -> list[dict]:
 def build_hparams(settings: dict, env, runs: list[dict]) -> HParams:
     """Batched HParams (leading axis = run) from the setting and each run's grid point."""
     def val(run, k):
-        return run[k] if k in run else settings[k]  # a grid key may be absent from settings
+        if k in run:  # a grid key may be absent from settings
+            return run[k]
+        return settings[k] if k in settings else _LATER_DEFAULTS[k]
 
     f32 = lambda k: jnp.asarray([val(r, k) for r in runs], jnp.float32)  # noqa: E731
     upd = UpdateHParams(**{k: f32(k) for k in _UPDATE_KEYS})

@@ -14,7 +14,8 @@ from lapjax.agents.replay import RingBuffer, make_buffer
 
 def hp(**kw):
     d = dict(actor_lr=1e-3, critic_lr=1e-3, tau=0.01, gamma=0.9, critic_l1=0.0, critic_l2=0.0,
-             actor_l2=0.0, target_noise=0.0, target_noise_clip=0.5)
+             actor_l2=0.0, target_noise=0.0, target_noise_clip=0.5, smooth_temporal=0.0,
+             smooth_spatial=0.0, smooth_sigma=0.05)
     d.update(kw)
     return UpdateHParams(**{k: jnp.float32(v) for k, v in d.items()})
 
@@ -68,9 +69,9 @@ def test_td3_target_is_min_of_twins():
     np.testing.assert_allclose(y, 1.0 + 0.5 * np.minimum(qs[0], qs[1]), rtol=1e-6)
 
 
-def _linear_agent():
+def _linear_agent(spec=None):
     """Actor mu = tanh(w s + b) (no hidden layer); critic Q = c_s s + c_a a + c0."""
-    spec = NetworkSpec(hidden=(), action_layer=0, batch_norm=False, init="paper")
+    spec = spec or NetworkSpec(hidden=(), action_layer=0, batch_norm=False, init="paper")
     ag = DDPG(1, 1, spec)
     st = ag.init(jax.random.PRNGKey(0), hp())
     actor = {"params": {"_Dense_0": {"kernel": jnp.array([[0.8]]), "bias": jnp.array([0.1])}}}
@@ -89,6 +90,39 @@ def test_actor_gradient_hand_derived():
     # L = -mean(ca * tanh(w s + b) + ...)  =>  dL/dw = -mean(ca * dtanh * s)
     np.testing.assert_allclose(g["_Dense_0"]["kernel"][0, 0], -np.mean(ca * dtanh * sn), rtol=1e-5)
     np.testing.assert_allclose(g["_Dense_0"]["bias"][0], -np.mean(ca * dtanh), rtol=1e-5)
+
+
+def test_action_smoothing_loss_and_gradient_hand_derived():
+    """CAPS terms on mu = tanh(w s + b): loss and dL/dw against NumPy, noise from the key."""
+    spec = NetworkSpec(hidden=(), action_layer=0, batch_norm=False, init="paper",
+                       action_smoothing=True)
+    ag, st = _linear_agent(spec)
+    s = jnp.array([[0.5], [-1.0], [2.0], [0.0]])
+    s2 = jnp.array([[0.7], [-0.2], [1.0], [0.3]])
+    lt, ls, sig = 0.3, 0.2, 0.1
+    key = jax.random.PRNGKey(5)
+    h = hp(smooth_temporal=lt, smooth_spatial=ls, smooth_sigma=sig)
+    loss = lambda p: ag.actor_loss(p, {}, st.critic, s, h, s2, key)[0]  # noqa: E731
+    w, b, ca, cs, c0 = 0.8, 0.1, -1.7, 0.3, 0.2
+    x, x2 = np.asarray(s, np.float64)[:, 0], np.asarray(s2, np.float64)[:, 0]
+    xn = x + sig * np.asarray(jax.random.normal(key, s.shape), np.float64)[:, 0]
+    mu = lambda v: np.tanh(w * v + b)  # noqa: E731
+    ref = (-np.mean(cs * x + ca * mu(x) + c0) + lt * np.mean((mu(x) - mu(x2)) ** 2)
+           + ls * np.mean((mu(x) - mu(xn)) ** 2))
+    np.testing.assert_allclose(float(loss(st.actor["params"])), ref, rtol=1e-5)
+    d = lambda v: (1 - mu(v) ** 2) * v  # noqa: E731  d mu / d w
+    gw = (-np.mean(ca * d(x)) + lt * np.mean(2 * (mu(x) - mu(x2)) * (d(x) - d(x2)))
+          + ls * np.mean(2 * (mu(x) - mu(xn)) * (d(x) - d(xn))))
+    g = jax.grad(loss)(st.actor["params"])
+    np.testing.assert_allclose(g["_Dense_0"]["kernel"][0, 0], gw, rtol=1e-5)
+    # weights 0 with the switch on: the plain deterministic policy gradient loss
+    off = ag.actor_loss(st.actor["params"], {}, st.critic, s, hp(), s2, key)[0]
+    np.testing.assert_allclose(float(off), -np.mean(cs * x + ca * mu(x) + c0), rtol=1e-6)
+
+
+def test_action_smoothing_refuses_batch_norm():
+    with pytest.raises(ValueError, match="action_smoothing"):
+        NetworkSpec(batch_norm=True, action_smoothing=True)
 
 
 def test_critic_gradient_with_l1_l2_hand_derived():

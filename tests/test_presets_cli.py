@@ -30,6 +30,19 @@ def test_overrides_and_validation():
             presets.apply_overrides(presets.preset("fast"), presets.parse_sets(bad))
 
 
+def test_action_smoothing_settings_are_checked():
+    """The CAPS weights need their static switch, and the switch needs batch_norm off."""
+    on = presets.apply_overrides(presets.preset("fast"), {"action_smoothing": True,
+                                                          "smooth_temporal": 0.5})
+    assert on["smooth_temporal"] == 0.5 and on["action_smoothing"] is True
+    with pytest.raises(InputError, match="smooth_temporal: got 0.5, which needs action_smoothing"):
+        presets.apply_overrides(presets.preset("fast"), {"smooth_temporal": 0.5})
+    with pytest.raises(InputError, match="smooth_spatial: got"):
+        presets.validate({**presets.preset("fast"), "smooth_spatial": [0.0, 0.1]})  # a grid
+    with pytest.raises(InputError, match="action_smoothing: got true with batch_norm"):
+        presets.apply_overrides(presets.preset("paper"), {"action_smoothing": True})
+
+
 def test_seed_offset_numbers_the_runs():
     from lapjax.training import run_table
 

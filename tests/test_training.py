@@ -20,7 +20,7 @@ def _hp(env, B, lrs=None, taus=None):
         actor_lr=jnp.asarray(lrs if lrs is not None else [1e-3] * B, jnp.float32),
         critic_lr=f(1e-3), tau=jnp.asarray(taus if taus is not None else [0.005] * B, jnp.float32),
         gamma=f(0.95), critic_l1=f(0.0), critic_l2=f(0.0), actor_l2=f(0.0), target_noise=f(0.2),
-        target_noise_clip=f(0.5))
+        target_noise_clip=f(0.5), smooth_temporal=f(0.0), smooth_spatial=f(0.0), smooth_sigma=f(0.05))
     envp = jax.tree.map(lambda x: jnp.broadcast_to(x, (B,)), env.params)
     return HParams(upd, f(1.0), f(0.1), f(10.0), f(0.2), f(1.0), f(1.0), f(0.15),
                    f(CFG.total_iters), envp, f(0.0))

@@ -70,6 +70,9 @@ class NetworkSpec:
     policy_delay: int = 1  # TD3: actor/target update every `policy_delay` critic updates
     bn_momentum: float = 0.99
     layer_norm: bool = False  # LayerNorm after every critic hidden layer (before ReLU)
+    # actor-loss smoothness terms (CAPS, Mysore et al. 2021), weights in UpdateHParams;
+    # static so that a learner without them compiles exactly the program it always had
+    action_smoothing: bool = False
 
     def __post_init__(self):
         if self.init not in ("paper", "lecun"):
@@ -80,6 +83,9 @@ class NetworkSpec:
             )
         if self.policy_delay < 1:
             raise ValueError(f"policy_delay: got {self.policy_delay}, allowed >= 1")
+        if self.action_smoothing and self.batch_norm:
+            raise ValueError("action_smoothing: needs batch_norm = False (the smoothness terms "
+                             "evaluate the actor on extra batches, which would move BN statistics)")
 
     @property
     def n_critics(self) -> int:
@@ -210,6 +216,9 @@ class UpdateHParams:
     actor_l2: Array
     target_noise: Array  # TD3 target-policy smoothing std
     target_noise_clip: Array
+    smooth_temporal: Array  # weight of mean |mu(s) - mu(s')|^2 (action_smoothing only)
+    smooth_spatial: Array  # weight of mean |mu(s) - mu(s + sigma * N(0, I))|^2
+    smooth_sigma: Array  # std of that observation perturbation
 
 
 @struct.dataclass
@@ -309,8 +318,17 @@ class DDPG:
 
     # ---- actor
     def actor_loss(self, actor_params, actor_rest, critic_vars, obs: Array,
-                   hp: UpdateHParams):
-        """-mean Q_1(s, mu(s)) (deterministic policy gradient) + optional L2 on the actor."""
+                   hp: UpdateHParams, next_obs: Array | None = None, key: Array | None = None):
+        """-mean Q_1(s, mu(s)) (deterministic policy gradient) + optional L2 on the actor.
+
+        With ``spec.action_smoothing`` two smoothness penalties are added (CAPS, Mysore et
+        al. 2021, "Regularizing action policies for smooth control"): temporal,
+        ``smooth_temporal * mean |mu(s) - mu(s')|^2`` over the batch's transitions, and
+        spatial, ``smooth_spatial * mean |mu(s) - mu(s~)|^2`` with ``s~ = s + smooth_sigma
+        * N(0, I)`` drawn from ``key``.  They target the failure measured on this task: a
+        deterministic policy that alternates +a, -a, +a ... between two poses a few
+        millimetres either side of the goal and never completes.
+        """
         variables = {"params": actor_params, **actor_rest}
         if self.spec.batch_norm:
             action, updates = self.actor_net.apply(
@@ -324,7 +342,13 @@ class DDPG:
             if getattr(path[-1], "key", None) == "kernel"
         ]
         l2 = sum(jnp.sum(k * k) for k in kernels)
-        return -jnp.mean(q) + hp.actor_l2 * l2, dict(updates)
+        loss = -jnp.mean(q) + hp.actor_l2 * l2
+        if self.spec.action_smoothing:  # static: without it the program is unchanged
+            act = lambda o: self.actor_net.apply(variables, o)  # noqa: E731
+            near = obs + hp.smooth_sigma * jax.random.normal(key, obs.shape, obs.dtype)
+            loss = loss + (hp.smooth_temporal * jnp.mean(jnp.sum((action - act(next_obs)) ** 2, -1))
+                           + hp.smooth_spatial * jnp.mean(jnp.sum((action - act(near)) ** 2, -1)))
+        return loss, dict(updates)
 
     # ---- update pieces
     def update_critic(self, state: AgentState, batch: Transition, hp: UpdateHParams,
@@ -340,11 +364,12 @@ class DDPG:
         critic = {**state.critic, **bn_updates, "params": optax.apply_updates(params, updates)}
         return state.replace(critic=critic, critic_opt=opt), {"critic_loss": td, "q": q_mean}
 
-    def update_actor(self, state: AgentState, batch: Transition, hp: UpdateHParams):
+    def update_actor(self, state: AgentState, batch: Transition, hp: UpdateHParams,
+                     key: Array | None = None):
         params = state.actor["params"]
         rest = {k: v for k, v in state.actor.items() if k != "params"}
         (loss, bn_updates), grads = jax.value_and_grad(self.actor_loss, has_aux=True)(
-            params, rest, state.critic, batch.obs, hp
+            params, rest, state.critic, batch.obs, hp, batch.next_obs, key
         )
         opt_state = _with_lr(state.actor_opt, hp.actor_lr)
         updates, opt = _adam(hp.actor_lr).update(grads, opt_state, params)
@@ -366,8 +391,11 @@ class DDPG:
         """
         state, info = self.update_critic(state, batch, hp, key)
 
+        # the actor's own key (used only by action_smoothing); the critic's stays ``key``
+        actor_key = jax.random.fold_in(key, 1) if self.spec.action_smoothing else None
+
         def actor_and_targets(s):
-            s, actor_loss = self.update_actor(s, batch, hp)
+            s, actor_loss = self.update_actor(s, batch, hp, actor_key)
             return self.update_targets(s, hp), actor_loss
 
         def skip(s):
