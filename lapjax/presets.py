@@ -25,21 +25,30 @@ relabeling (``replay = "her"``, ``her_ratio`` 0.8, :mod:`lapjax.agents.her`), La
 critics, an update-to-data ratio of 1 (16 updates per vector step of 16 envs), a
 128x128 network, the Polyak-averaged actor evaluated (``eval_actor = "target"``), the
 ``"log"`` reward (the paper reward with each distance on a log scale of its tolerance,
-:mod:`lapjax.rewards`) and a 100k-env-step budget, warm-up (2,000 steps) included.  Its
-target is >= 95 % evaluation success within 100k env steps in 4 of 5 seeds;
-``lapjax bench sample-efficiency`` measures it (README "Results").
-Measured there (2026-12-16, 5 seeds, 100k env steps, 1000 lesions): 92.9 % median final
-success (85.3-96.0 %), 90 % reached by 4 of 5 seeds (median 80k env steps), 95 % by 1
-(seed 0, at 90k), median steps to target 1.02x the IK minimum -- the 4-of-5 target is not
-met.  With the paper reward instead (2026-12-14, same seeds): 88.4 % (84.0-89.0 %), 90 %
-by 1 seed, 1.06x; without relabeling 86.7 % (1.10x), at fast's update ratio 1/16 13.3 %;
-``fast`` itself 70.0 %, brax's SAC 45.8 %, PPO 40.6 % at the same budget.
-Exploratory single runs that chose it (paper reward, seed 0 unless noted, eval on 1000
-lesions, 100k env steps): 256x256 at update-to-data 1/2 without LayerNorm 89.8 %, with
-LayerNorm and the target actor 91.1 %, plus lr decay to 0.1 and noise decay to 0.3
-82.2 %; at 70k env steps 128x128 at ratio 1 reached 90.4 / 85.6 % (seeds 0 / 1,
-target-policy noise 0.2) and 86.1 / 85.7 % with target-policy noise 0.1.  ``fast`` with
-the log reward (2 seeds) reached 72 / 75 % at 100k and 80 / 79 % at 150k env steps.
+:mod:`lapjax.rewards`) with a small action cost (``env.action_cost`` 0.05: -0.05 mean(a^2)
+per step) and a 100k-env-step budget, warm-up (2,000 steps) included.  Its target is
+>= 95 % evaluation success within 100k env steps in 4 of 5 seeds; ``lapjax bench
+sample-efficiency`` measures it (README "Results").
+Measured there (2026-12-16, 5 seeds, 100k env steps, 1000 lesions): 94.2 % median final
+success (90.7-95.6 %), 90 % reached by all 5 seeds (median 60k env steps), 95 % by 2
+(at 80k and 100k), median steps to target 1.02x the IK minimum -- the 4-of-5 target is
+not met.  Without the action cost (``efficient-no-action-cost``, the preset before it,
+same seeds): 92.9 % (85.3-96.0 %), 90 % by 4 seeds (median 80k), 95 % by 1.  Why the
+cost: the failing deterministic policies chatter (+a, -a, +a ... between two poses a few
+millimetres either side of the goal), and the same policies with action noise succeed
+on 8-15 points more lesions.  With the paper reward (2026-12-14): 88.4 %; without
+relabeling 86.7 %; at fast's update ratio 1/16 13.3 %; ``fast`` itself 70.0 %, brax's SAC
+45.8 %, PPO 40.6 % at the same budget.
+Screening runs (seeds 1 and 2, ``lapjax sweep``, final success at 100k unless noted):
+action cost 0.05 95.5 / 95.9 % and 0.2 87.0 / 88.7 % (preset without it: 85.3 / 94.4 %);
+the CAPS actor penalties (``action_smoothing``, temporal weight 0.1 or 0.5, spatial 0.1)
+76.6 / 92.8 % and 85.7 / 80.0 % at 60k (preset without them: 89.9 / 85.3 % at 60k).
+Earlier exploratory single runs (paper reward, seed 0 unless noted, 100k env steps):
+256x256 at update-to-data 1/2 without LayerNorm 89.8 %, with LayerNorm and the target
+actor 91.1 %, plus lr decay to 0.1 and noise decay to 0.3 82.2 %; at 70k env steps
+128x128 at ratio 1 reached 90.4 / 85.6 % (seeds 0 / 1, target-policy noise 0.2) and
+86.1 / 85.7 % with target-policy noise 0.1.  ``fast`` with the log reward (2 seeds)
+reached 72 / 75 % at 100k and 80 / 79 % at 150k env steps.
 """
 
 from __future__ import annotations
@@ -143,6 +152,7 @@ FAST: dict = {
 EFFICIENT: dict = {
     **FAST,
     "reward": "log",  # the paper reward on a log-distance scale (lapjax.rewards)
+    "env.action_cost": 0.05,  # - 0.05 * mean(a^2) per step: damps the +a/-a chatter at the goal
     "replay": "her",
     "her_ratio": 0.8,
     "layer_norm": True,

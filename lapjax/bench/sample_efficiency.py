@@ -25,9 +25,10 @@ How it counts (what a paper needs):
 Methods (``--methods``, comma-separated; default all):
 
 * ``efficient`` -- the ``efficient`` preset (TD3 + hindsight relabeling + LayerNorm
-  critics at an update-to-data ratio of 1, the ``"log"`` reward); its ablations
-  ``efficient-paper-reward``, ``efficient-no-her``, ``efficient-no-layernorm``,
-  ``efficient-utd-1/16`` (fast's ratio) each change one thing;
+  critics at an update-to-data ratio of 1, the ``"log"`` reward with a 0.05 action cost);
+  its ablations ``efficient-no-action-cost``, ``efficient-paper-reward``,
+  ``efficient-no-her``, ``efficient-no-layernorm``, ``efficient-utd-1/16`` (fast's
+  ratio) each change one thing;
 * ``fast`` -- the ``fast`` preset (its own 800k budget unless ``--budget-of``);
 * ``paper-d2`` / ``paper-d1`` -- the paper's DDPG (docs/MODEL.md §7) with descriptor two
   (``paper20``) / one (``joints``), for ``--budget`` env steps per seed (the paper's
@@ -60,6 +61,7 @@ from lapjax.errors import InputError
 
 # one change each against the efficient preset
 ABLATIONS = {
+    "efficient-no-action-cost": {"env.action_cost": 0.0},
     "efficient-paper-reward": {"reward": "paper"},
     "efficient-no-her": {"replay": "ring", "her_ratio": 0.0},
     "efficient-no-layernorm": {"layer_norm": False},
