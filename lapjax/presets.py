@@ -43,6 +43,8 @@ Screening runs (seeds 1 and 2, ``lapjax sweep``, final success at 100k unless no
 action cost 0.05 95.5 / 95.9 % and 0.2 87.0 / 88.7 % (preset without it: 85.3 / 94.4 %);
 the CAPS actor penalties (``action_smoothing``, temporal weight 0.1 or 0.5, spatial 0.1)
 76.6 / 92.8 % and 85.7 / 80.0 % at 60k (preset without them: 89.9 / 85.3 % at 60k).
+This preset with cosine lr decay to 0.1 (``lr_final``, 5 seeds, 100k): 90.0 % median,
+no seed at 95 %.
 Earlier exploratory single runs (paper reward, seed 0 unless noted, 100k env steps):
 256x256 at update-to-data 1/2 without LayerNorm 89.8 %, with LayerNorm and the target
 actor 91.1 %, plus lr decay to 0.1 and noise decay to 0.3 82.2 %; at 70k env steps
