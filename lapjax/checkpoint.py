@@ -77,6 +77,14 @@ def save(run_dir: Path, step: int, state: Any, meta: dict) -> None:
     mngr.close()
 
 
+def host_target(meta: dict):
+    """The target sharding that reads a checkpoint onto this process's first device:
+    one written by a sharded run (its ``meta`` records ``padded_runs``) holds another
+    writer's layout, which orbax restores only into an explicit sharding; ``None``
+    (orbax's default) for an unsharded writer."""
+    return jax.sharding.SingleDeviceSharding(jax.local_devices()[0]) if "padded_runs" in meta else None
+
+
 def latest_step(run_dir: Path) -> int | None:
     d = Path(run_dir) / "checkpoints"
     if not d.is_dir():

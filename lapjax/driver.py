@@ -575,12 +575,11 @@ def _restore(out, prog, keys_host, hp_host, where: _Placement):
     like = jax.eval_shape(prog.init, pad_runs(keys_host, saved), pad_runs(hp_host, saved))
     # orbax restores another writer's layout (device or process count) only into a target
     # sharding: the runs axis where the count allows, else whole arrays
-    sharding = None
     if where.sharded:
         spec = PartitionSpec(RUNS_AXIS) if saved % where.mesh.size == 0 else PartitionSpec()
         sharding = NamedSharding(where.mesh, spec)
-    elif "padded_runs" in meta0:  # written sharded, read on one device
-        sharding = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    else:
+        sharding = ckpt.host_target(meta0)
     state, meta, _ = ckpt.restore(out, like, sharding=sharding)
     if not where.sharded:
         state = jax.tree.map(lambda x: jnp.asarray(x[:B]), state)

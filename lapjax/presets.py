@@ -172,8 +172,8 @@ PRESETS: dict[str, dict] = {"paper": PAPER, "fast": FAST, "efficient": EFFICIENT
 
 STATIC = {
     "descriptor", "reward", "episode_length", "hidden", "action_layer", "batch_norm",
-    "init", "td3", "policy_delay", "layer_norm", "action_smoothing", "exploration", "num_envs", "batch_size",
-    "buffer_size", "replay", "updates_per_iter", "update_every", "warmup_steps",
+    "init", "td3", "policy_delay", "layer_norm", "action_smoothing", "exploration", "num_envs",
+    "batch_size", "buffer_size", "replay", "updates_per_iter", "update_every", "warmup_steps",
     "task_pool", "total_steps", "chunk_steps", "seeds", "seed_offset", "eval_n", "eval_every",
     "lesion_seed", "eval_actor",
 }
@@ -298,7 +298,7 @@ def validate(s: dict) -> dict:
     if not s.get("action_smoothing", False):
         for k in ("smooth_temporal", "smooth_spatial"):
             vals = s.get(k, 0.0)
-            if any(x != 0 for x in (vals if isinstance(vals, (list, tuple)) else [vals])):
+            if any(x != 0 for x in _each(vals)):
                 raise InputError(f"{k}: got {vals}, which needs action_smoothing = true "
                                  "(without it the smoothness terms are not computed)")
     if s.get("action_layer", 0) > len(s.get("hidden", ())):

@@ -74,6 +74,7 @@ from lapjax.agents.ddpg import (
     linear_epsilon,
 )
 from lapjax.agents import her
+from lapjax import presets
 from lapjax.agents.replay import make_buffer
 from lapjax.evaluation import (
     EvalOut,
@@ -422,9 +423,8 @@ def build_config(settings: dict) -> TrainConfig:
 
 
 _UPDATE_KEYS = ("actor_lr", "critic_lr", "tau", "gamma", "critic_l1", "critic_l2", "actor_l2",
-                "target_noise", "target_noise_clip", "smooth_temporal", "smooth_spatial", "smooth_sigma")
-#: keys added after run directories were first written: their value where a run.json lacks them
-_LATER_DEFAULTS = {"smooth_temporal": 0.0, "smooth_spatial": 0.0, "smooth_sigma": 0.05}
+                "target_noise", "target_noise_clip", "smooth_temporal", "smooth_spatial",
+                "smooth_sigma")
 
 
 def run_table(settings: dict, grid_pts: list[dict]) -> list[dict]:
@@ -443,7 +443,8 @@ def build_hparams(settings: dict, env, runs: list[dict]) -> HParams:
     def val(run, k):
         if k in run:  # a grid key may be absent from settings
             return run[k]
-        return settings[k] if k in settings else _LATER_DEFAULTS[k]
+        # a run.json written before a key existed lacks it: the presets' default holds
+        return settings[k] if k in settings else presets.PAPER[k]
 
     f32 = lambda k: jnp.asarray([val(r, k) for r in runs], jnp.float32)  # noqa: E731
     upd = UpdateHParams(**{k: f32(k) for k in _UPDATE_KEYS})

@@ -93,10 +93,7 @@ def load_run(run_dir, step: int | None = None):
     saved = meta.get("padded_runs", len(runs))
     if saved != len(runs):
         like = jax.tree.map(lambda s: jax.ShapeDtypeStruct((saved,) + s.shape[1:], s.dtype), like)
-    # a sharded writer's layout (other devices or processes) is read onto this device
-    sharding = (jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
-                if "padded_runs" in meta else None)
-    state, _, _ = ckpt.restore(run_dir, like, step, sharding=sharding)
+    state, _, _ = ckpt.restore(run_dir, like, step, sharding=ckpt.host_target(meta))
     state = jax.tree.map(lambda x: jnp.asarray(x[:len(runs)]), state)
     return settings, runs, env, prog, hp, state
 

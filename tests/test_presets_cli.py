@@ -43,6 +43,18 @@ def test_action_smoothing_settings_are_checked():
         presets.apply_overrides(presets.preset("paper"), {"action_smoothing": True})
 
 
+def test_settings_without_later_keys_get_the_preset_defaults():
+    """A run.json written before the smoothing keys existed still builds its HParams."""
+    from lapjax.training import build_hparams, program_for, run_table
+
+    s = presets.apply_overrides(presets.preset("fast"), {"seeds": 2})
+    old = {k: v for k, v in s.items() if not k.startswith("smooth_")}
+    env, _, _ = program_for(s)
+    hp = build_hparams(old, env, run_table(old, [{}]))
+    assert hp.update.smooth_temporal.tolist() == [0.0, 0.0]
+    assert hp.update.smooth_sigma.tolist() == pytest.approx([0.05, 0.05])
+
+
 def test_seed_offset_numbers_the_runs():
     from lapjax.training import run_table
 
