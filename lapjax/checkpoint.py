@@ -32,23 +32,53 @@ class CheckpointError(InputError):
     """A checkpoint is missing, corrupt, or does not match the run's settings."""
 
 
-def _quiet_async_teardown() -> None:
-    """After a failed read, tensorstore/orbax may leave asyncio tasks whose callbacks fire
-    once their event loop is closed, printing "Event loop is closed" tracebacks (via the
-    ``asyncio`` logger or as unraisable exceptions) after the one-line error.  The error
-    already says what is wrong, so drop exactly those; anything else still prints."""
+def _quiet_async_teardown(failed: bool = False) -> None:
+    """A failed tensorstore read can leave callbacks that fire once orbax's asyncio event
+    loop is closed; each then prints a "RuntimeError: Event loop is closed" traceback,
+    from a tensorstore thread (through ``sys.excepthook``, with no "Exception ignored"
+    header), through the ``asyncio`` logger or as an unraisable exception -- before or
+    after the one-line error, since the threads race the main one.  The error already
+    says what is wrong, so exactly those are dropped; anything else still prints.
+    Installed before every restore (idempotent), because the first traceback can
+    print before the failure reaches Python.  After a failure (``failed``), asyncio's
+    own logging is silenced too: it would repeat the same read error as "Task exception
+    was never retrieved" when the abandoned tasks are collected."""
     import logging
     import sys
+    import threading
 
-    logging.getLogger("asyncio").setLevel(logging.CRITICAL)
-    previous = sys.unraisablehook
+    if failed:
+        logging.getLogger("asyncio").setLevel(logging.CRITICAL)
+    if getattr(sys.excepthook, "_lapjax_quiet", False):
+        return
 
-    def hook(u):
-        if isinstance(u.exc_value, RuntimeError) and "Event loop is closed" in str(u.exc_value):
-            return
-        previous(u)
+    def closed_loop(exc) -> bool:
+        return isinstance(exc, RuntimeError) and "Event loop is closed" in str(exc)
 
-    sys.unraisablehook = hook
+    class _Quiet(logging.Filter):
+        def filter(self, record):
+            return not (record.exc_info and closed_loop(record.exc_info[1])
+                        or "Event loop is closed" in record.getMessage())
+
+    logging.getLogger("asyncio").addFilter(_Quiet())
+    prev_except, prev_unraisable, prev_thread = (sys.excepthook, sys.unraisablehook,
+                                                 threading.excepthook)
+
+    def excepthook(tp, value, tb):
+        if not closed_loop(value):
+            prev_except(tp, value, tb)
+
+    def unraisablehook(u):
+        if not closed_loop(u.exc_value):
+            prev_unraisable(u)
+
+    def thread_hook(a):
+        if not closed_loop(a.exc_value):
+            prev_thread(a)
+
+    excepthook._lapjax_quiet = True
+    sys.excepthook, sys.unraisablehook, threading.excepthook = (excepthook, unraisablehook,
+                                                                thread_hook)
 
 
 def _manager(run_dir: Path, keep: int = 2) -> ocp.CheckpointManager:
@@ -115,11 +145,12 @@ def read_meta(run_dir: Path, step: int | None = None) -> dict:
     """The ``meta`` JSON of checkpoint ``step`` (default: the latest)."""
     run_dir = Path(run_dir)
     step = _step_or_latest(run_dir, step)
+    _quiet_async_teardown()
     mngr = _manager(run_dir)
     try:
         return mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
     except Exception as e:  # orbax raises many types on bad data
-        _quiet_async_teardown()
+        _quiet_async_teardown(failed=True)
         raise CheckpointError(
             f"checkpoint {run_dir}/checkpoints/{step} is corrupt or unreadable "
             f"({type(e).__name__}: {str(e).splitlines()[0][:200] if str(e) else ''})") from None
@@ -134,6 +165,7 @@ def restore(run_dir: Path, like: Any, step: int | None = None,
     devices) restores every leaf as a global array laid out so; default: host arrays."""
     run_dir = Path(run_dir)
     step = _step_or_latest(run_dir, step)
+    _quiet_async_teardown()
     mngr = _manager(run_dir)
     try:
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
@@ -147,7 +179,7 @@ def restore(run_dir: Path, like: Any, step: int | None = None,
         except CheckpointError:
             raise
         except Exception as e:  # orbax/tensorstore raise many types on bad data
-            _quiet_async_teardown()
+            _quiet_async_teardown(failed=True)
             raise CheckpointError(
                 f"checkpoint {run_dir}/checkpoints/{step} is corrupt, unreadable or does not "
                 f"match this run's settings "
