@@ -73,6 +73,8 @@ def test_smoke_curves_count_env_steps_and_updates(smoke):
 
 
 def test_rerun_reuses_finished_methods(smoke, tmp_path):
+    import shutil
+
     out, rep, _ = smoke
     cmd = [sys.executable, "-m", "lapjax.cli", "bench", "sample-efficiency", "--smoke",
            "--seeds", "2", "--out", str(out), "--methods", "efficient,paper-d1", "--no-plot"]
@@ -80,6 +82,19 @@ def test_rerun_reuses_finished_methods(smoke, tmp_path):
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stderr.count("finished earlier with the same protocol") == 2
     assert "efficient" in res.stdout and "paper (read off Figs.)" in res.stdout
+    # a finished method whose settings are not the method's settings now is run again
+    other = tmp_path / "other"
+    shutil.copytree(out, other)
+    f = other / "paper-d1.json"
+    stale = json.loads(f.read_text())
+    stale["settings"]["gamma"] = 0.5
+    f.write_text(json.dumps(stale))
+    cmd[cmd.index(str(out))] = str(other)
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=_FAST_COMPILE)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stderr.count("finished earlier with the same protocol") == 1
+    assert "paper-d1: " in res.stderr and "other settings; running it again" in res.stderr
+    assert json.loads(f.read_text())["settings"]["gamma"] == 0.9
 
 
 @pytest.mark.parametrize("argv", [["--methods", "efficient,nope"], ["--seeds", "0"],

@@ -25,10 +25,10 @@ How it counts (what a paper needs):
 Methods (``--methods``, comma-separated; default all):
 
 * ``efficient`` -- the ``efficient`` preset (TD3 + hindsight relabeling + LayerNorm
-  critics at an update-to-data ratio of 1, the ``"log"`` reward with a 0.05 action cost);
-  its ablations ``efficient-no-action-cost``, ``efficient-paper-reward``,
-  ``efficient-no-her``, ``efficient-no-layernorm``, ``efficient-utd-1/16`` (fast's
-  ratio) each change one thing;
+  critics at an update-to-data ratio of 2, the ``"log"`` reward with a 0.05 action cost);
+  its ablations ``efficient-utd-1`` (ratio 1), ``efficient-no-action-cost``,
+  ``efficient-paper-reward``, ``efficient-no-her``, ``efficient-no-layernorm``,
+  ``efficient-utd-1/16`` (fast's ratio) each change one thing;
 * ``fast`` -- the ``fast`` preset (its own 800k budget unless ``--budget-of``);
 * ``paper-d2`` / ``paper-d1`` -- the paper's DDPG (docs/MODEL.md §7) with descriptor two
   (``paper20``) / one (``joints``), for ``--budget`` env steps per seed (the paper's
@@ -39,7 +39,8 @@ Methods (``--methods``, comma-separated; default all):
 
 Output (``--out DIR``, default ``runs/bench-sample-efficiency``): ``METHOD.json`` per
 method (written when it finishes; a rerun skips finished methods with the same
-protocol, so an interrupted benchmark loses at most the method it was running),
+protocol and, for lapjax's methods, the same settings, so an interrupted benchmark loses
+at most the method it was running),
 ``curves.csv`` (one row per method x seed x evaluation), ``episodes.csv`` (training
 episodes of the lapjax methods), ``results.json``, ``efficiency.png`` (success vs env
 steps, median over seeds with a min-max band) and ``paper_figure.png`` (total reward
@@ -61,6 +62,7 @@ from lapjax.errors import InputError
 
 # one change each against the efficient preset
 ABLATIONS = {
+    "efficient-utd-1": {"updates_per_iter": 16},
     "efficient-no-action-cost": {"env.action_cost": 0.0},
     "efficient-paper-reward": {"reward": "paper"},
     "efficient-no-her": {"replay": "ring", "her_ratio": 0.0},
@@ -137,6 +139,17 @@ def method_settings(method: str, *, budget: int, smoke: bool) -> dict:
 # --------------------------------------------------------------------------- lapjax runs
 
 
+def run_settings(settings: dict, *, seeds: int, eval_every: int, eval_n: int,
+                 lesion_seed: int) -> dict:
+    """The setting a lapjax method is trained with: the method's, with the protocol's
+    seeds, evaluation set and chunk length (one chunk per evaluation)."""
+    from lapjax import presets
+
+    return presets.apply_overrides(settings, {
+        "seeds": seeds, "chunk_steps": max(settings["num_envs"], eval_every),
+        "eval_n": eval_n, "lesion_seed": lesion_seed})
+
+
 def run_lapjax(method: str, settings: dict, *, seeds: int, eval_every: int, eval_n: int,
                lesion_seed: int, log=None) -> dict:
     """Train ``seeds`` vmapped seeds of a setting, evaluating every ``eval_every`` steps.
@@ -153,8 +166,8 @@ def run_lapjax(method: str, settings: dict, *, seeds: int, eval_every: int, eval
     from lapjax.evaluation import eval_keys, summarize_eval
 
     n_env = settings["num_envs"]
-    s = presets.apply_overrides(settings, {"seeds": seeds, "chunk_steps": max(n_env, eval_every),
-                                           "eval_n": eval_n, "lesion_seed": lesion_seed})
+    s = run_settings(settings, seeds=seeds, eval_every=eval_every, eval_n=eval_n,
+                     lesion_seed=lesion_seed)
     env, cfg, prog = training.program_for(s)
     runs = training.run_table(s, [{}])
     hp = training.build_hparams(s, env, runs)
@@ -456,22 +469,30 @@ def run(args) -> int:
             budget = budgets.get(m, 2000 if args.smoke else s["total_steps"])
         proto = _protocol(args, m, budget)
         path = out / (m.replace("/", "_") + ".json")
+        if m not in PEER_METHODS:
+            from lapjax import presets
+
+            s = presets.apply_overrides(s, {"total_steps": budget})
         if path.exists():
             old = json.loads(path.read_text())
-            if old.get("protocol") == proto:
-                log(f"{m}: finished earlier with the same protocol, reusing {path}")
+            # a lapjax method is reused only if it ran the settings the method has now (a
+            # preset edited since would otherwise report the old one's numbers under its name)
+            same = old.get("protocol") == proto and (m in PEER_METHODS or old.get("settings") == (
+                json.loads(json.dumps(_jsonable(run_settings(
+                    s, seeds=args.seeds, eval_every=args.eval_every, eval_n=args.eval_n,
+                    lesion_seed=args.lesion_seed))))))
+            if same:
+                log(f"{m}: finished earlier with the same protocol and settings, reusing {path}")
                 old["curves"] = {int(k): v for k, v in old["curves"].items()}
                 results.append(old)
                 continue
+            log(f"{m}: {path} is from another protocol or other settings; running it again")
         log(f"{m}: {args.seeds} seeds x {budget} env steps")
         if m in PEER_METHODS:
             res = run_peer(m, seeds=args.seeds, eval_every=args.eval_every, eval_n=args.eval_n,
                            lesion_seed=args.lesion_seed, total_steps=budget, smoke=args.smoke,
                            log=log)
         else:
-            from lapjax import presets
-
-            s = presets.apply_overrides(s, {"total_steps": budget})
             res = run_lapjax(m, s, seeds=args.seeds, eval_every=args.eval_every,
                              eval_n=args.eval_n, lesion_seed=args.lesion_seed, log=log)
         res["protocol"] = proto
