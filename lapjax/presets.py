@@ -22,29 +22,35 @@ in 3.5 minutes; width, not more steps, was what helped (128x128 at 1.6M: 93.1 %)
 
 ``efficient`` is lapjax's sample-efficient setting: ``fast``'s TD3 with hindsight goal
 relabeling (``replay = "her"``, ``her_ratio`` 0.8, :mod:`lapjax.agents.her`), LayerNorm
-critics, an update-to-data ratio of 1 (16 updates per vector step of 16 envs), a
+critics, an update-to-data ratio of 2 (32 updates per vector step of 16 envs), a
 128x128 network, the Polyak-averaged actor evaluated (``eval_actor = "target"``), the
 ``"log"`` reward (the paper reward with each distance on a log scale of its tolerance,
 :mod:`lapjax.rewards`) with a small action cost (``env.action_cost`` 0.05: -0.05 mean(a^2)
 per step) and a 100k-env-step budget, warm-up (2,000 steps) included.  Its target is
 >= 95 % evaluation success within 100k env steps in 4 of 5 seeds; ``lapjax bench
 sample-efficiency`` measures it (README "Results").
-Measured there (2026-12-16, 5 seeds, 100k env steps, 1000 lesions): 94.2 % median final
-success (90.7-95.6 %), 90 % reached by all 5 seeds (median 60k env steps), 95 % by 2
-(at 80k and 100k), median steps to target 1.02x the IK minimum -- the 4-of-5 target is
-not met.  Without the action cost (``efficient-no-action-cost``, the preset before it,
-same seeds): 92.9 % (85.3-96.0 %), 90 % by 4 seeds (median 80k), 95 % by 1.  Why the
-cost: the failing deterministic policies chatter (+a, -a, +a ... between two poses a few
-millimetres either side of the goal), and the same policies with action noise succeed
-on 8-15 points more lesions.  With the paper reward (2026-12-14): 88.4 %; without
-relabeling 86.7 %; at fast's update ratio 1/16 13.3 %; ``fast`` itself 70.0 %, brax's SAC
-45.8 %, PPO 40.6 % at the same budget.
+Measured there (2026-12-16, 5 seeds, 100k env steps, 1000 lesions): 94.5 % median final
+success (92.7-95.3 %), 90 % reached by all 5 seeds (median 50k env steps), 95 % by 3
+(at 60k, 80k and 90k; the other two peak at 94.0 and 94.9 %), median steps to target
+1.00x the IK minimum, 196,032 gradient updates -- the 4-of-5 target is not met.  At ratio
+1 (``efficient-utd-1``, the preset before it, same seeds): 94.2 % (90.7-95.6 %), 90 % by 5
+seeds (median 60k), 95 % by 2, 98,016 updates; the median success at 20k env steps is
+84.9 % at ratio 2 against 54.7 % at ratio 1.  Without the action cost (at ratio 1): 92.9 %
+(85.3-96.0 %), 90 % by 4 seeds (median 80k), 95 % by 1.  Why the cost: the failing
+deterministic policies chatter (+a, -a, +a ... between two poses a few millimetres either
+side of the goal), and the same policies with action noise succeed on 8-15 points more
+lesions.  With the paper reward (2026-12-14, ratio 1): 88.4 %; without relabeling 86.7 %;
+at fast's update ratio 1/16 13.3 %; ``fast`` itself 70.0 %, brax's SAC 45.8 %, PPO 40.6 %
+at the same budget.
 Screening runs (seeds 1 and 2, ``lapjax sweep``, final success at 100k unless noted):
 action cost 0.05 95.5 / 95.9 % and 0.2 87.0 / 88.7 % (preset without it: 85.3 / 94.4 %);
 the CAPS actor penalties (``action_smoothing``, temporal weight 0.1 or 0.5, spatial 0.1)
 76.6 / 92.8 % and 85.7 / 80.0 % at 60k (preset without them: 89.9 / 85.3 % at 60k).
-This preset with cosine lr decay to 0.1 (``lr_final``, 5 seeds, 100k): 90.0 % median,
-no seed at 95 %.
+At ratio 1, with cosine lr decay to 0.1 (``lr_final``, 5 seeds, 100k): 90.0 % median,
+no seed at 95 %.  At ratio 1, with the exploration std decayed linearly to a quarter
+(``noise_final`` 0.25, so late training episodes meet the deterministic policy's own
+cycles; 5 seeds, 100k, ``lapjax bench``): 93.2 % median (91.0-95.0 %), 90 % by 5 seeds
+(median 80k), 95 % by 2 -- no better.
 Earlier exploratory single runs (paper reward, seed 0 unless noted, 100k env steps):
 256x256 at update-to-data 1/2 without LayerNorm 89.8 %, with LayerNorm and the target
 actor 91.1 %, plus lr decay to 0.1 and noise decay to 0.3 82.2 %; at 70k env steps
@@ -160,7 +166,7 @@ EFFICIENT: dict = {
     "layer_norm": True,
     "eval_actor": "target",
     "hidden": (128, 128),
-    "updates_per_iter": 16,  # 16 envs: update-to-data ratio 1
+    "updates_per_iter": 32,  # 16 envs: update-to-data ratio 2
     "warmup_steps": 2_000,
     "buffer_size": 100_000,
     "total_steps": 100_000,
