@@ -50,7 +50,9 @@ At ratio 1, with cosine lr decay to 0.1 (``lr_final``, 5 seeds, 100k): 90.0 % me
 no seed at 95 %.  At ratio 1, with the exploration std decayed linearly to a quarter
 (``noise_final`` 0.25, so late training episodes meet the deterministic policy's own
 cycles; 5 seeds, 100k, ``lapjax bench``): 93.2 % median (91.0-95.0 %), 90 % by 5 seeds
-(median 80k), 95 % by 2 -- no better.
+(median 80k), 95 % by 2 -- no better.  Batch 512 instead of 256 (ratio 2, seeds 2 and 3,
+``lapjax sweep``): final 94.4 / 87.0 %, peak 94.4 / 90.6 %, against a peak of 94.0 / 94.9 %
+for the preset's seeds 2 and 3 -- no better.
 Earlier exploratory single runs (paper reward, seed 0 unless noted, 100k env steps):
 256x256 at update-to-data 1/2 without LayerNorm 89.8 %, with LayerNorm and the target
 actor 91.1 %, plus lr decay to 0.1 and noise decay to 0.3 82.2 %; at 70k env steps
