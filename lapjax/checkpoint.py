@@ -32,7 +32,7 @@ class CheckpointError(InputError):
     """A checkpoint is missing, corrupt, or does not match the run's settings."""
 
 
-def _quiet_async_teardown(failed: bool = False) -> None:
+def _quiet_closed_loop_tracebacks(failed: bool = False) -> None:
     """A failed tensorstore read can leave callbacks that fire once orbax's asyncio event
     loop is closed; each then prints a "RuntimeError: Event loop is closed" traceback,
     from a tensorstore thread (through ``sys.excepthook``, with no "Exception ignored"
@@ -145,12 +145,12 @@ def read_meta(run_dir: Path, step: int | None = None) -> dict:
     """The ``meta`` JSON of checkpoint ``step`` (default: the latest)."""
     run_dir = Path(run_dir)
     step = _step_or_latest(run_dir, step)
-    _quiet_async_teardown()
+    _quiet_closed_loop_tracebacks()
     mngr = _manager(run_dir)
     try:
         return mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
     except Exception as e:  # orbax raises many types on bad data
-        _quiet_async_teardown(failed=True)
+        _quiet_closed_loop_tracebacks(failed=True)
         raise CheckpointError(
             f"checkpoint {run_dir}/checkpoints/{step} is corrupt or unreadable "
             f"({type(e).__name__}: {str(e).splitlines()[0][:200] if str(e) else ''})") from None
@@ -165,7 +165,7 @@ def restore(run_dir: Path, like: Any, step: int | None = None,
     devices) restores every leaf as a global array laid out so; default: host arrays."""
     run_dir = Path(run_dir)
     step = _step_or_latest(run_dir, step)
-    _quiet_async_teardown()
+    _quiet_closed_loop_tracebacks()
     mngr = _manager(run_dir)
     try:
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
@@ -179,7 +179,7 @@ def restore(run_dir: Path, like: Any, step: int | None = None,
         except CheckpointError:
             raise
         except Exception as e:  # orbax/tensorstore raise many types on bad data
-            _quiet_async_teardown(failed=True)
+            _quiet_closed_loop_tracebacks(failed=True)
             raise CheckpointError(
                 f"checkpoint {run_dir}/checkpoints/{step} is corrupt, unreadable or does not "
                 f"match this run's settings "

@@ -58,6 +58,7 @@ import sys
 import time
 from pathlib import Path
 
+from lapjax import presets
 from lapjax.errors import InputError
 
 # one change each against the efficient preset
@@ -115,8 +116,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def method_settings(method: str, *, budget: int, smoke: bool) -> dict:
     """The full lapjax setting of a method (validated)."""
-    from lapjax import presets
-
     if method == "efficient":
         s, over = presets.preset("efficient"), {}
     elif method in ABLATIONS:
@@ -143,8 +142,6 @@ def run_settings(settings: dict, *, seeds: int, eval_every: int, eval_n: int,
                  lesion_seed: int) -> dict:
     """The setting a lapjax method is trained with: the method's, with the protocol's
     seeds, evaluation set and chunk length (one chunk per evaluation)."""
-    from lapjax import presets
-
     return presets.apply_overrides(settings, {
         "seeds": seeds, "chunk_steps": max(settings["num_envs"], eval_every),
         "eval_n": eval_n, "lesion_seed": lesion_seed})
@@ -162,7 +159,7 @@ def run_lapjax(method: str, settings: dict, *, seeds: int, eval_every: int, eval
     import jax.numpy as jnp
     import numpy as np
 
-    from lapjax import presets, training
+    from lapjax import training
     from lapjax.evaluation import eval_keys, summarize_eval
 
     n_env = settings["num_envs"]
@@ -469,19 +466,18 @@ def run(args) -> int:
             budget = budgets.get(m, 2000 if args.smoke else s["total_steps"])
         proto = _protocol(args, m, budget)
         path = out / (m.replace("/", "_") + ".json")
+        wanted = None  # the settings file a lapjax method's run writes (JSON round trip)
         if m not in PEER_METHODS:
-            from lapjax import presets
-
             s = presets.apply_overrides(s, {"total_steps": budget})
+            wanted = json.loads(json.dumps(_jsonable(run_settings(
+                s, seeds=args.seeds, eval_every=args.eval_every, eval_n=args.eval_n,
+                lesion_seed=args.lesion_seed))))
         if path.exists():
             old = json.loads(path.read_text())
             # a lapjax method is reused only if it ran the settings the method has now (a
             # preset edited since would otherwise report the old one's numbers under its name)
-            same = old.get("protocol") == proto and (m in PEER_METHODS or old.get("settings") == (
-                json.loads(json.dumps(_jsonable(run_settings(
-                    s, seeds=args.seeds, eval_every=args.eval_every, eval_n=args.eval_n,
-                    lesion_seed=args.lesion_seed))))))
-            if same:
+            same_settings = m in PEER_METHODS or old.get("settings") == wanted
+            if old.get("protocol") == proto and same_settings:
                 log(f"{m}: finished earlier with the same protocol and settings, reusing {path}")
                 old["curves"] = {int(k): v for k, v in old["curves"].items()}
                 results.append(old)
