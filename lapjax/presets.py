@@ -183,7 +183,7 @@ STATIC = {
     "init", "td3", "policy_delay", "layer_norm", "action_smoothing", "exploration", "num_envs",
     "batch_size", "buffer_size", "replay", "updates_per_iter", "update_every", "warmup_steps",
     "task_pool", "total_steps", "chunk_steps", "seeds", "seed_offset", "eval_n", "eval_every",
-    "lesion_seed", "eval_actor",
+    "lesion_seed", "eval_actor", "n_step",
 }
 NUMERIC = {
     "actor_lr", "critic_lr", "tau", "gamma", "critic_l1", "critic_l2", "actor_l2",
@@ -194,7 +194,7 @@ NUMERIC = {
 
 _INT_MIN1 = {"episode_length", "num_envs", "batch_size", "buffer_size", "updates_per_iter",
              "update_every", "total_steps", "chunk_steps", "seeds", "eval_n", "eval_every",
-             "policy_delay"}
+             "policy_delay", "n_step"}
 _INT_MIN0 = {"action_layer", "warmup_steps", "task_pool", "lesion_seed", "seed_offset"}
 _BOOL = {"batch_norm", "td3", "layer_norm", "action_smoothing"}
 _CHOICES = {"init": ("paper", "lecun"), "exploration": ("eps", "gaussian", "ou"),
@@ -327,6 +327,12 @@ def validate(s: dict) -> dict:
     bad_env = [k for k in s if k.startswith("env.") and k[4:] not in env_fields()]
     if bad_env:
         raise InputError(f"{bad_env[0]}: unknown env field; allowed env.<{'|'.join(env_fields())}>")
+    if s.get("n_step", 1) != 1 and s.get("replay") != "her":
+        raise InputError(f"n_step: got {s['n_step']} with replay {s.get('replay')!r}; n-step "
+                         "returns need replay = her (it stores each episode in time order)")
+    if s.get("n_step", 1) > s.get("episode_length", 600):
+        raise InputError(f"n_step: got {s['n_step']}, allowed 1 .. episode_length "
+                         f"({s.get('episode_length', 600)})")
     if s.get("replay") == "her":
         hold = s.get("env.hold_steps", 1)
         if any(h != 1 for h in (hold if isinstance(hold, (list, tuple)) else [hold])):

@@ -102,10 +102,11 @@ class TrainConfig:
     chunk_iters: int = 1000
     n_chunks: int = 1
     task_pool: int = 0  # >0: reset from a per-chunk pool of this many planned lesions
+    n_step: int = 1  # replay "her": n-step returns over the stored episode (her.nstep_transitions)
 
     def __post_init__(self):
         for name in ("num_envs", "batch_size", "buffer_size", "updates_per_iter",
-                     "update_every", "chunk_iters", "n_chunks"):
+                     "update_every", "chunk_iters", "n_chunks", "n_step"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: got {getattr(self, name)}, allowed >= 1")
         if self.warmup_steps < 0:
@@ -116,6 +117,9 @@ class TrainConfig:
             )
         if self.replay not in ("brax", "ring", "her"):
             raise ValueError(f"replay: got {self.replay!r}, allowed 'brax', 'ring' or 'her'")
+        if self.n_step > 1 and self.replay != "her":
+            raise ValueError(f"n_step: got {self.n_step} with replay {self.replay!r}; n-step "
+                             "returns need replay 'her' (it stores episodes in time order)")
         if self.exploration not in ("eps", "gaussian", "ou"):
             raise ValueError(
                 f"exploration: got {self.exploration!r}, allowed 'eps', 'gaussian' or 'ou'"
@@ -241,7 +245,9 @@ def make_train(config: TrainConfig, env) -> Trainer:
             agent_state, buf = carry
             if use_her:
                 buf, sample = buffer.sample(buf, hp.her_ratio)
-                batch = her.transitions(env, hp.env, sample)
+                batch = (her.transitions(env, hp.env, sample) if cfg.n_step == 1 else
+                         her.nstep_transitions(env, hp.env, buffer, buf, sample, cfg.n_step,
+                                               upd.gamma))
             else:
                 buf, batch = buffer.sample_internal(buf)
             phase = i // cfg.update_every
@@ -419,6 +425,7 @@ def build_config(settings: dict) -> TrainConfig:
         replay=settings["replay"], updates_per_iter=settings["updates_per_iter"],
         update_every=settings["update_every"], warmup_steps=settings["warmup_steps"],
         chunk_iters=chunk_iters, n_chunks=n_chunks, task_pool=settings.get("task_pool", 0),
+        n_step=settings.get("n_step", 1),
     )
 
 

@@ -165,3 +165,81 @@ def test_buffer_too_small_for_her_is_refused():
     dummy = her.HERRow(mech=jnp.zeros((1,)), action=jnp.zeros((1,)))
     with pytest.raises(ValueError, match="her"):
         her.HERReplay(10 * 4, 4, dummy, 4, 8, window=5)
+
+
+def test_nstep_transition_is_the_envs_discounted_return_for_the_goal(episode):
+    """n-step returns against a step-by-step reference built from the env's own
+    constructors (task_state / step_fn on the recorded mechanism states, goal replaced
+    where relabeled): the sum runs to the first completion for the goal or the episode's
+    last stored step, and the bootstrap carries gamma^m (0 after a completion)."""
+    from lapjax import kinematics
+
+    env, params, mechs, acts, states = episode
+    n, gamma = 4, 0.9
+    replay = her.HERReplay((2 * EP_LEN + 1) * 1, 1, her.dummy_row(env, params),
+                           env.goal_size, 4, EP_LEN)
+    st = replay.init(jax.random.PRNGKey(0))
+    for t in range(EP_LEN):  # the recorded episode, then 2 steps of a next one
+        st = replay.insert(st, her.HERRow(jax.tree.map(lambda x: x[None], mechs[t]), acts[t][None]),
+                           env.achieved_goal(states[t].pipeline_state)[None],
+                           jnp.asarray([1.0 if t == EP_LEN - 1 else 0.0]))
+    for t in range(2):
+        st = replay.insert(st, her.HERRow(jax.tree.map(lambda x: x[None], mechs[t]), acts[t][None]),
+                           env.achieved_goal(states[t].pipeline_state)[None], jnp.zeros((1,)))
+    cases = [(5, None), (37, None), (10, 12), (20, 20), (30, 36)]  # (t, goal step or own)
+    ts = jnp.asarray([t for t, _ in cases], jnp.int32)
+    goal = jnp.stack([env.achieved_goal(states[f if f is not None else 0].pipeline_state)
+                      for _, f in cases])
+    relabeled = jnp.asarray([f is not None for _, f in cases])
+    sample = her.HERSample(rows=None, goal=goal, relabeled=relabeled, slot=ts,
+                           env=jnp.zeros_like(ts), goal_slot=ts)
+    tr = jax.jit(lambda s: her.nstep_transitions(env, params, replay, st, s, n,
+                                                 jnp.float32(gamma)))(sample)
+    for i, (t, f) in enumerate(cases):
+        m0 = mechs[t]
+        if f is None:
+            task = m0.task
+        else:
+            fut = states[f].pipeline_state
+            pose = kinematics.forward(fut.q, m0.task.base, m0.task.links, m0.task.scope_length)
+            task = task_from_points(m0.task.links, m0.task.base,
+                                    jnp.concatenate([pose.fixed_point, m0.task.incision3[2:]]),
+                                    jnp.concatenate([pose.tip, m0.task.lesion3[2:]]))
+        ret, mask, last_obs = 0.0, None, None
+        for k in range(n):
+            if t + k >= EP_LEN:  # the episode ended (time limit) at the previous step
+                break
+            mk = mechs[t + k]
+            s0 = env.task_state(params, task, mk.q)
+            ps = s0.pipeline_state.replace(t=mk.t, hold=mk.hold if f is None else 0)
+            s0 = s0.replace(pipeline_state=ps)
+            if k == 0:
+                np.testing.assert_allclose(tr.obs[i], s0.obs, atol=1e-5)
+            s1 = env.step_fn(params, s0, acts[t + k])
+            ret += gamma ** k * float(s1.reward)
+            last_obs, mask = s1.obs, gamma ** k
+            if float(s1.info["success"]) > 0.5:
+                mask = 0.0
+                break
+        assert float(tr.reward[i]) == pytest.approx(ret, rel=1e-5, abs=1e-5), (t, f)
+        assert float(tr.discount_mask[i]) == pytest.approx(mask, rel=1e-6), (t, f)
+        np.testing.assert_allclose(tr.next_obs[i], last_obs, atol=1e-5)
+    # the goal reached at the sampled step itself completes at once: one step, no bootstrap
+    assert float(tr.discount_mask[3]) == 0.0
+    assert float(tr.discount_mask[1]) == pytest.approx(gamma ** 2)  # 37, 38, 39: episode end
+    # n = 1 is the one-step transition
+    one = her.nstep_transitions(env, params, replay, st, sample, 1, jnp.float32(gamma))
+    rows = jax.vmap(replay._unflatten)(st.data[ts, 0])
+    ref = her.transitions(env, params, sample._replace(rows=rows))
+    for a, b in zip(one, ref):
+        np.testing.assert_allclose(a, b, atol=1e-6)
+
+
+def test_nstep_needs_her_replay():
+    from lapjax import presets
+    from lapjax.errors import InputError
+
+    with pytest.raises(InputError, match="n_step"):
+        presets.apply_overrides(presets.preset("fast"), {"n_step": 3})
+    s = presets.apply_overrides(presets.preset("efficient"), {"n_step": 3})
+    assert s["n_step"] == 3

@@ -141,3 +141,43 @@ def transitions(env, params, sample: HERSample) -> Transition:
         params, sample.rows.mech, sample.rows.action, sample.goal, sample.relabeled)
     return Transition(obs=obs, action=sample.rows.action, reward=reward.astype(jnp.float32),
                       next_obs=next_obs, discount_mask=1.0 - success.astype(jnp.float32))
+
+
+def nstep_transitions(env, params, replay: HERReplay, state: HERState, sample: HERSample,
+                      n: int, gamma: Array) -> Transition:
+    """n-step returns over the stored episode, for the goal of :func:`transitions`.
+
+    For a sampled slot ``t`` and its goal ``g`` (relabeled or the episode's own), the
+    env recomputes the transitions of slots ``t .. t + n - 1`` *for g* (so a hindsight
+    goal gets its own rewards all along the way), and the batch row is the n-step
+    transition ``(o_t, a_t, R, o_{t+m})`` with ``R = sum_{k<m} gamma^k r_k``.  ``m <= n``
+    stops early at the first completion for ``g`` (no bootstrap: ``discount_mask`` 0)
+    and at the last slot of the episode that is stored (a time limit or an episode still
+    running: bootstrapped from that step's next observation).  The critic's target
+    ``r + gamma * discount_mask * Q'(next_obs)`` then is ``R + gamma^m Q'(o_{t+m})``
+    because ``discount_mask`` carries ``gamma^(m-1)``.  The return is uncorrected
+    (Peng's / "uncorrected n-step", as in Rainbow and D4PG): the later actions are the
+    behaviour policy's, a bias that is small for small ``n``.  ``n = 1`` is exactly
+    :func:`transitions`."""
+    k = jnp.arange(n)
+    slots = (sample.slot[:, None] + k[None]) % replay.slots  # (b, n)
+    envs = sample.env[:, None]
+    own = state.ep_id[sample.slot, sample.env]
+    same_ep = state.ep_id[slots, envs] == own[:, None]
+    rows = jax.vmap(jax.vmap(replay._unflatten))(state.data[slots, envs])
+    step = jax.vmap(jax.vmap(env.goal_transition, in_axes=(None, 0, 0, None, None)),
+                    in_axes=(None, 0, 0, 0, 0))
+    obs, next_obs, reward, success = step(params, rows.mech, rows.action, sample.goal,
+                                          sample.relabeled)
+    success = success.astype(jnp.float32)
+    done_before = jnp.cumsum(success, axis=1) - success  # completions before step k
+    use = jnp.cumprod((same_ep & (done_before < 0.5)).astype(jnp.float32), axis=1)
+    use = use.at[:, 0].set(1.0)  # the sampled step itself is always used
+    m = jnp.sum(use, axis=1).astype(jnp.int32)  # 1 .. n steps used
+    disc = gamma ** k.astype(jnp.float32)
+    ret = jnp.sum(use * disc[None] * reward.astype(jnp.float32), axis=1)
+    last = m - 1
+    rows_b = jnp.arange(obs.shape[0])
+    mask = (1.0 - success[rows_b, last]) * gamma ** last.astype(jnp.float32)
+    return Transition(obs=obs[:, 0], action=rows.action[:, 0], reward=ret,
+                      next_obs=next_obs[rows_b, last], discount_mask=mask)
