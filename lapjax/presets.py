@@ -169,6 +169,7 @@ EFFICIENT: dict = {
     "eval_actor": "target",
     "hidden": (128, 128),
     "updates_per_iter": 32,  # 16 envs: update-to-data ratio 2
+    "n_step": 3,  # 3-step returns over the stored episode, for the relabeled goal too
     "warmup_steps": 2_000,
     "buffer_size": 100_000,
     "total_steps": 100_000,
@@ -204,6 +205,18 @@ _NONNEG = {"critic_l1", "critic_l2", "actor_l2", "eps_decay_episodes", "noise_st
            "target_noise", "smooth_temporal", "smooth_spatial", "smooth_sigma"}
 _UNIT = {"eps_start", "eps_end", "tau", "lr_final", "noise_final", "her_ratio"}
 _POSITIVE_UNIT = {"ou_theta"}
+
+
+# keys a setting may leave out, at the value they have then (added after results were
+# recorded without them); canonical() drops them at that value, so a setting compares
+# equal to the same setting recorded before the key existed
+OPTIONAL_DEFAULTS = {"n_step": 1}
+
+
+def canonical(s: dict) -> dict:
+    """``s`` without the optional keys that are at their default (:data:`OPTIONAL_DEFAULTS`)."""
+    return {k: v for k, v in s.items()
+            if not (k in OPTIONAL_DEFAULTS and v == OPTIONAL_DEFAULTS[k])}
 
 
 def env_fields() -> list[str]:

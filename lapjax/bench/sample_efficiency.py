@@ -24,11 +24,13 @@ How it counts (what a paper needs):
 
 Methods (``--methods``, comma-separated; default all):
 
-* ``efficient`` -- the ``efficient`` preset (TD3 + hindsight relabeling + LayerNorm
-  critics at an update-to-data ratio of 2, the ``"log"`` reward with a 0.05 action cost);
-  its ablations ``efficient-utd-1`` (ratio 1), ``efficient-no-action-cost``,
-  ``efficient-paper-reward``, ``efficient-no-her``, ``efficient-no-layernorm``,
-  ``efficient-utd-1/16`` (fast's ratio) each change one thing;
+* ``efficient`` -- the ``efficient`` preset (TD3 + hindsight relabeling + 3-step returns
+  + LayerNorm critics at an update-to-data ratio of 2, the ``"log"`` reward with a 0.05
+  action cost); its ablations ``efficient-1-step`` (one-step returns),
+  ``efficient-no-action-cost``, ``efficient-paper-reward``, ``efficient-no-her``,
+  ``efficient-no-layernorm``, ``efficient-utd-1/16`` (fast's ratio) each change one
+  thing; ``efficient-1-step-utd-1`` / ``efficient-1-step-utd-4`` are the one-step preset
+  at ratio 1 / 4;
 * ``fast`` -- the ``fast`` preset (its own 800k budget unless ``--budget-of``);
 * ``paper-d2`` / ``paper-d1`` -- the paper's DDPG (docs/MODEL.md §7) with descriptor two
   (``paper20``) / one (``joints``), for ``--budget`` env steps per seed (the paper's
@@ -61,9 +63,12 @@ from pathlib import Path
 from lapjax import presets
 from lapjax.errors import InputError
 
-# one change each against the efficient preset
+# one change each against the efficient preset (two for the ratio rows)
 ABLATIONS = {
-    "efficient-utd-1": {"updates_per_iter": 16},
+    "efficient-1-step": {"n_step": 1},
+    # the update-to-data ratio, measured with one-step returns (the preset before n-step)
+    "efficient-1-step-utd-1": {"n_step": 1, "updates_per_iter": 16},
+    "efficient-1-step-utd-4": {"n_step": 1, "updates_per_iter": 64},
     "efficient-no-action-cost": {"env.action_cost": 0.0},
     "efficient-paper-reward": {"reward": "paper"},
     "efficient-no-her": {"replay": "ring", "her_ratio": 0.0},
@@ -142,9 +147,9 @@ def run_settings(settings: dict, *, seeds: int, eval_every: int, eval_n: int,
                  lesion_seed: int) -> dict:
     """The setting a lapjax method is trained with: the method's, with the protocol's
     seeds, evaluation set and chunk length (one chunk per evaluation)."""
-    return presets.apply_overrides(settings, {
+    return presets.canonical(presets.apply_overrides(settings, {
         "seeds": seeds, "chunk_steps": max(settings["num_envs"], eval_every),
-        "eval_n": eval_n, "lesion_seed": lesion_seed})
+        "eval_n": eval_n, "lesion_seed": lesion_seed}))
 
 
 def run_lapjax(method: str, settings: dict, *, seeds: int, eval_every: int, eval_n: int,
@@ -480,6 +485,7 @@ def run(args) -> int:
             if old.get("protocol") == proto and same_settings:
                 log(f"{m}: finished earlier with the same protocol and settings, reusing {path}")
                 old["curves"] = {int(k): v for k, v in old["curves"].items()}
+                old["method"] = m  # its settings are this method's, whatever it was called then
                 results.append(old)
                 continue
             log(f"{m}: {path} is from another protocol or other settings; running it again")
