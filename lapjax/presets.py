@@ -21,22 +21,26 @@ and both evaluations included.  The 128x128 network of the first version reached
 in 3.5 minutes; width, not more steps, was what helped (128x128 at 1.6M: 93.1 %).
 
 ``efficient`` is lapjax's sample-efficient setting: ``fast``'s TD3 with hindsight goal
-relabeling (``replay = "her"``, ``her_ratio`` 0.8, :mod:`lapjax.agents.her`), LayerNorm
-critics, an update-to-data ratio of 2 (32 updates per vector step of 16 envs), a
-128x128 network, the Polyak-averaged actor evaluated (``eval_actor = "target"``), the
-``"log"`` reward (the paper reward with each distance on a log scale of its tolerance,
+relabeling (``replay = "her"``, ``her_ratio`` 0.8, :mod:`lapjax.agents.her`) and 3-step
+returns (``n_step`` 3, :func:`lapjax.agents.her.nstep_transitions`), LayerNorm critics,
+an update-to-data ratio of 2 (32 updates per vector step of 16 envs), a 128x128 network,
+the Polyak-averaged actor evaluated (``eval_actor = "target"``), the ``"log"`` reward
+(the paper reward with each distance on a log scale of its tolerance,
 :mod:`lapjax.rewards`) with a small action cost (``env.action_cost`` 0.05: -0.05 mean(a^2)
 per step) and a 100k-env-step budget, warm-up (2,000 steps) included.  Its target is
 >= 95 % evaluation success within 100k env steps in 4 of 5 seeds; ``lapjax bench
 sample-efficiency`` measures it (README "Results").
-Measured there (2026-12-16, 5 seeds, 100k env steps, 1000 lesions): 94.5 % median final
-success (92.7-95.3 %), 90 % reached by all 5 seeds (median 50k env steps), 95 % by 3
-(at 60k, 80k and 90k; the other two peak at 94.0 and 94.9 %), median steps to target
-1.00x the IK minimum, 196,032 gradient updates -- the 4-of-5 target is not met.  At ratio
-1 (``efficient-utd-1``, the preset before it, same seeds): 94.2 % (90.7-95.6 %), 90 % by 5
-seeds (median 60k), 95 % by 2, 98,016 updates; the median success at 20k env steps is
-84.9 % at ratio 2 against 54.7 % at ratio 1.  Without the action cost (at ratio 1): 92.9 %
-(85.3-96.0 %), 90 % by 4 seeds (median 80k), 95 % by 1.  Why the cost: the failing
+Measured there (2026-12-16, 5 seeds, 100k env steps, 1000 lesions): 95 % reached by 4 of
+5 seeds (at 50k, 60k, 60k and 80k; the fifth peaks at 94.2 %), 90 % by all 5 (median
+40k), 95.8 % median final success (94.1-97.1 %), median steps to target 1.00x the IK
+minimum, 196,032 gradient updates -- the target is met.  With one-step returns
+(``efficient-1-step``, the preset before it, same seeds): 94.5 % (92.7-95.3 %), 90 % by 5
+seeds (median 50k), 95 % by 3 (median 90k); the 3-step returns cost ~2 % more wall time
+and no updates.  One-step returns at ratio 1 (``efficient-1-step-utd-1``): 94.2 %, 95 %
+by 2, 98,016 updates (the median success at 20k env steps 54.7 % against 84.9 % at ratio
+2); at ratio 4 (``efficient-1-step-utd-4``): 94.5 %, 90 % by 5 at a median 30k, 95 % by 3
+(median 70k), 392,064 updates -- faster early, the same plateau.  Without the action cost
+(one-step, ratio 1): 92.9 % (85.3-96.0 %), 90 % by 4 seeds (median 80k), 95 % by 1.  Why the cost: the failing
 deterministic policies chatter (+a, -a, +a ... between two poses a few millimetres either
 side of the goal), and the same policies with action noise succeed on 8-15 points more
 lesions.  With the paper reward (2026-12-14, ratio 1): 88.4 %; without relabeling 86.7 %;
