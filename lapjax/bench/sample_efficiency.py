@@ -27,10 +27,11 @@ Methods (``--methods``, comma-separated; default all):
 * ``efficient`` -- the ``efficient`` preset (TD3 + hindsight relabeling + 3-step returns
   + LayerNorm critics at an update-to-data ratio of 2, the ``"log"`` reward with a 0.05
   action cost); its ablations ``efficient-1-step`` (one-step returns),
-  ``efficient-no-action-cost``, ``efficient-paper-reward``, ``efficient-no-her``,
-  ``efficient-no-layernorm``, ``efficient-utd-1/16`` (fast's ratio) each change one
-  thing; ``efficient-1-step-utd-1`` / ``efficient-1-step-utd-4`` are the one-step preset
-  at ratio 1 / 4;
+  ``efficient-no-action-cost``, ``efficient-paper-reward``, ``efficient-no-layernorm``,
+  ``efficient-utd-1/16`` (fast's ratio) each change one thing; ``efficient-no-her``
+  (uniform ring replay: no relabeling and, without episode order, one-step returns);
+  ``efficient-1-step-utd-1`` / ``efficient-1-step-utd-4`` are the one-step preset at
+  ratio 1 / 4;
 * ``fast`` -- the ``fast`` preset (its own 800k budget unless ``--budget-of``);
 * ``paper-d2`` / ``paper-d1`` -- the paper's DDPG (docs/MODEL.md §7) with descriptor two
   (``paper20``) / one (``joints``), for ``--budget`` env steps per seed (the paper's
@@ -71,7 +72,8 @@ ABLATIONS = {
     "efficient-1-step-utd-4": {"n_step": 1, "updates_per_iter": 64},
     "efficient-no-action-cost": {"env.action_cost": 0.0},
     "efficient-paper-reward": {"reward": "paper"},
-    "efficient-no-her": {"replay": "ring", "her_ratio": 0.0},
+    # the ring buffer keeps no episode order, so no n-step returns either (two changes)
+    "efficient-no-her": {"replay": "ring", "her_ratio": 0.0, "n_step": 1},
     "efficient-no-layernorm": {"layer_norm": False},
     "efficient-utd-1/16": {"updates_per_iter": 1},
 }
