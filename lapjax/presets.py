@@ -344,11 +344,12 @@ def validate(s: dict) -> dict:
     bad_env = [k for k in s if k.startswith("env.") and k[4:] not in env_fields()]
     if bad_env:
         raise InputError(f"{bad_env[0]}: unknown env field; allowed env.<{'|'.join(env_fields())}>")
-    if s.get("n_step", 1) != 1 and s.get("replay") != "her":
-        raise InputError(f"n_step: got {s['n_step']} with replay {s.get('replay')!r}; n-step "
+    n_step = s.get("n_step", OPTIONAL_DEFAULTS["n_step"])
+    if n_step != 1 and s.get("replay") != "her":
+        raise InputError(f"n_step: got {n_step} with replay {s.get('replay')!r}; n-step "
                          "returns need replay = her (it stores each episode in time order)")
-    if s.get("n_step", 1) > s.get("episode_length", 600):
-        raise InputError(f"n_step: got {s['n_step']}, allowed 1 .. episode_length "
+    if n_step > s.get("episode_length", 600):
+        raise InputError(f"n_step: got {n_step}, allowed 1 .. episode_length "
                          f"({s.get('episode_length', 600)})")
     if s.get("replay") == "her":
         hold = s.get("env.hold_steps", 1)

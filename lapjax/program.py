@@ -425,7 +425,7 @@ def build_config(settings: dict) -> TrainConfig:
         replay=settings["replay"], updates_per_iter=settings["updates_per_iter"],
         update_every=settings["update_every"], warmup_steps=settings["warmup_steps"],
         chunk_iters=chunk_iters, n_chunks=n_chunks, task_pool=settings.get("task_pool", 0),
-        n_step=settings.get("n_step", 1),
+        n_step=settings.get("n_step", TrainConfig.n_step),
     )
 
 

@@ -171,8 +171,8 @@ def nstep_transitions(env, params, replay: HERReplay, state: HERState, sample: H
                                           sample.relabeled)
     success = success.astype(jnp.float32)
     done_before = jnp.cumsum(success, axis=1) - success  # completions before step k
+    # a prefix of the steps: step 0 always (its own episode, nothing completed before it)
     use = jnp.cumprod((same_ep & (done_before < 0.5)).astype(jnp.float32), axis=1)
-    use = use.at[:, 0].set(1.0)  # the sampled step itself is always used
     m = jnp.sum(use, axis=1).astype(jnp.int32)  # 1 .. n steps used
     disc = gamma ** k.astype(jnp.float32)
     ret = jnp.sum(use * disc[None] * reward.astype(jnp.float32), axis=1)
