@@ -39,6 +39,8 @@ import sys
 import time
 from pathlib import Path
 
+from lapjax import jsonout
+
 PAPER_FULL_STEPS = 2000 * 600  # the paper's budget per seed (an upper bound: episodes end early)
 
 # time slices (s) of the full run; they sum to 570 s so the whole script stays under 10 min
@@ -265,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
         sections[name] = run_step(name, cmds[name], sl[name], env, log_dir)
     rep = {"benchmark": "gpu", "small": bool(args.small), "slices_s": sl,
            "wall_s": time.time() - t0, "sections": sections}
-    (out / "gpu.json").write_text(json.dumps(rep, indent=1))
+    (out / "gpu.json").write_text(jsonout.dumps(rep, indent=1))
     tab = table(rep)
     (out / "table.md").write_text(tab + "\n")
     print(tab)

@@ -25,6 +25,7 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
+from lapjax import jsonout
 from lapjax.errors import InputError
 
 
@@ -206,14 +207,15 @@ def write_run_json(run_dir: Path, data: dict) -> None:
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     tmp = run_dir / "run.json.tmp"
-    tmp.write_text(json.dumps(data, indent=1, sort_keys=True))
+    tmp.write_text(jsonout.dumps(data, indent=1, sort_keys=True))
     tmp.replace(run_dir / "run.json")
 
 
 def read_run_json(run_dir: Path) -> dict:
     p = Path(run_dir) / "run.json"
     if not p.is_file():
-        raise CheckpointError(f"{run_dir} is not a training run directory (no run.json)")
+        raise CheckpointError(f"run directory: got {str(run_dir)!r}, allowed a directory written "
+                              "by lapjax train (no run.json)")
     try:
         return json.loads(p.read_text())
     except json.JSONDecodeError as e:

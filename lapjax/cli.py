@@ -29,7 +29,8 @@ _COMMANDS: dict[str, tuple[str, str]] = {
                        "sweep report DIR"),
     "evaluate": ("evaluate", "score a trained run on a fixed lesion set"),
     "render": ("render", "draw an episode of a policy as a GIF"),
-    "bench": ("bench", "side-by-side benchmarks: planner | env | learner"),
+    "bench": ("bench", "side-by-side benchmarks: planner | env | learner | sweep | "
+                       "sample-efficiency"),
     "demo": ("demo", "the README's main job: small training run, plan, success rate, plot"),
     "info": ("info", "versions, backend, devices, processes and XLA flags in force"),
 }
@@ -99,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt as e:  # training's Interrupted says how to resume
         print(f"lapjax {args.command}: {e or 'interrupted'}", file=sys.stderr)
-        return 130
+        return getattr(e, "exit_code", 130)  # 143 after SIGTERM
 
 
 if __name__ == "__main__":

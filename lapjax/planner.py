@@ -487,7 +487,7 @@ def validate(params: PlannerParams, lesion=None) -> None:
     g = {k: np.asarray(getattr(params, k), np.float64) for k in params.__dataclass_fields__}
     for k, v in g.items():
         if not np.all(np.isfinite(v)):
-            raise InputError(f"{k}: got {v.tolist()}, must be finite")
+            raise InputError(f"{k}: got {v.tolist()}, allowed finite values")
     names = {"a_p": "patient half-width a_p", "b_p": "patient half-length b_p", "h": "thickness h",
              "gas_volume": "gas volume", "a2": "link a2", "a3": "link a3", "a4": "link a4",
              "d7_max": "insertion range d7_max", "d_min": "viewing distance d_min",
@@ -498,33 +498,38 @@ def validate(params: PlannerParams, lesion=None) -> None:
             if not lo - 1e-6 * abs(lo) <= x <= hi + 1e-6 * abs(hi):  # float32-stored bounds pass
                 raise InputError(f"{names[k]}: got {float(x):g} {unit}, allowed {lo:g}..{hi:g} {unit}")
     if g["d_min"] >= g["d7_max"]:
-        raise InputError(f"viewing distance d_min = {float(g['d_min']):g} m: must be < d7_max = {float(g['d7_max']):g} m")
+        raise InputError(f"insertion range d7_max: got {float(g['d7_max']):g} m, allowed > the "
+                         f"viewing distance d_min = {float(g['d_min']):g} m")
     if not 0.0 < g["alpha"] < math.pi / 2:
         raise InputError(f"alpha: got {math.degrees(float(g['alpha'])):g} deg, allowed (0, 90) deg")
     if np.linalg.norm(g["normal"]) < 1e-9:
-        raise InputError("lesion-plane normal: got the zero vector, must be non-zero")
+        raise InputError("lesion-plane normal: got the zero vector, allowed a non-zero vector")
     if float(l_max(g["a2"], g["a3"], g["a4"])) <= 0:
         raise InputError(
-            f"links a2={g['a2']:g}, a3={g['a3']:g}, a4={g['a4']:g}: no ground length makes o3o4 a crank "
-            "(need l + a4 <= a2 + a3 and |l - a4| >= |a2 - a3| for some l > 0)"
+            f"links a2, a3, a4: got {g['a2']:g}, {g['a3']:g}, {g['a4']:g} m, allowed links with a "
+            "crank: l + a4 <= a2 + a3 and |l - a4| >= |a2 - a3| for some ground length l > 0 "
+            "(no ground length makes o3o4 a crank)"
         )
     bx, by = g["base_xy"]
     if (bx / g["a_p"]) ** 2 + (by / g["b_p"]) ** 2 <= 1.0:
-        raise InputError(f"base ({bx:g}, {by:g}): inside the patient's footprint, must stand outside the body")
+        raise InputError(f"base P_b (x, y): got ({bx:g}, {by:g}) m, allowed outside the patient's "
+                         "footprint, x²/a_p² + y²/b_p² > 1 (it is inside the patient's footprint)")
     if bx <= g["x_min"]:
-        raise InputError(f"base x: got {bx:g} m, the room's free area is x > {g['x_min']:g} m")
+        raise InputError(f"base x: got {bx:g} m, allowed x > x_min = {g['x_min']:g} m (the room's "
+                         "free area)")
     if lesion is not None:
         les = np.asarray(lesion, np.float64)
         if les.shape != (3,):
-            raise InputError(f"lesion: got shape {les.shape}, expected 3 coordinates (x, y, z)")
+            raise InputError(f"lesion: got shape {les.shape}, allowed 3 coordinates (x, y, z)")
         if not np.all(np.isfinite(les)):
-            raise InputError(f"lesion: got {les.tolist()}, must be finite")
+            raise InputError(f"lesion: got {les.tolist()}, allowed finite coordinates")
         c_p = float(solve_c_p(g["a_p"], g["b_p"], g["h"], g["gas_volume"]))
         wv = (les[0] / g["a_p"]) ** 2 + (les[1] / g["b_p"]) ** 2 + (les[2] / c_p) ** 2
         if wv >= 1.0 or les[2] < 0:
             raise InputError(
-                f"lesion {tuple(round(float(v), 6) for v in les)}: outside the abdomen "
-                f"(need x²/a_p² + y²/b_p² + z²/c_p² < 1 with c_p = {c_p:.4f} m, and z >= 0)"
+                f"lesion: got {tuple(round(float(v), 6) for v in les)} m, allowed z >= 0 and "
+                f"x²/a_p² + y²/b_p² + z²/c_p² < 1 with c_p = {c_p:.4f} m (the point is outside "
+                "the abdomen)"
             )
         if not les[2] < g["z5"] < c_p:
             raise InputError(

@@ -251,7 +251,7 @@ def parse_sets(items: list[str] | None) -> dict:
     out = {}
     for item in items or []:
         if "=" not in item:
-            raise InputError(f"--set: got {item!r}, expected key=value")
+            raise InputError(f"--set: got {item!r}, allowed key=value")
         k, v = item.split("=", 1)
         out[k.strip()] = parse_value(v)
     return out
@@ -261,8 +261,8 @@ def apply_overrides(settings: dict, overrides: dict, flag: str = "--set") -> dic
     s = dict(settings)
     for k, v in overrides.items():
         if k not in STATIC and k not in NUMERIC and not k.startswith("env."):
-            raise InputError(f"{flag}: unknown key {k!r}; allowed {', '.join(sorted(STATIC | NUMERIC))}"
-                             " or env.<EnvParams field>")
+            raise InputError(f"{flag}: got unknown key {k!r}, allowed "
+                             f"{', '.join(sorted(STATIC | NUMERIC))} or env.<EnvParams field>")
         if (k in NUMERIC or k.startswith("env.")) and isinstance(v, (list, tuple)):
             raise InputError(f"{k}: got {v!r}, allowed one number ({flag}); a list of values "
                              "is a sweep: put it in a sweep file's [grid] (lapjax sweep)")
@@ -291,10 +291,10 @@ def validate(s: dict) -> dict:
             if v not in _CHOICES[k]:
                 raise InputError(f"{k}: got {v!r}, allowed {', '.join(_CHOICES[k])}")
         elif k == "hidden":
-            if isinstance(v, int):
+            if isinstance(v, int) and not isinstance(v, bool):
                 v = (v,)
             if not isinstance(v, (list, tuple)) or not v or not all(
-                isinstance(h, int) and h >= 1 for h in v
+                isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in v
             ):
                 raise InputError(f"hidden: got {v!r}, allowed a list of positive integers")
             s[k] = tuple(int(h) for h in v)
@@ -318,13 +318,13 @@ def validate(s: dict) -> dict:
                     raise InputError(f"gamma: got {x}, allowed 0 <= gamma < 1")
             s[k] = float(v) if not isinstance(v, (list, tuple)) else v
     if s.get("action_smoothing") and s.get("batch_norm"):
-        raise InputError("action_smoothing: got true with batch_norm = true; the smoothness "
-                         "terms need batch_norm = false")
+        raise InputError("action_smoothing: got true with batch_norm = true, allowed true only "
+                         "with batch_norm = false (the smoothness terms need it off)")
     if not s.get("action_smoothing", False):
         for k in ("smooth_temporal", "smooth_spatial"):
             vals = s.get(k, 0.0)
             if any(x != 0 for x in _each(vals)):
-                raise InputError(f"{k}: got {vals}, which needs action_smoothing = true "
+                raise InputError(f"{k}: got {vals}, allowed 0 unless action_smoothing = true "
                                  "(without it the smoothness terms are not computed)")
     if s.get("action_layer", 0) > len(s.get("hidden", ())):
         raise InputError(
@@ -343,25 +343,27 @@ def validate(s: dict) -> dict:
             raise InputError(f"--reward: got {s['reward']!r}, allowed {', '.join(rewards.names())}")
     bad_env = [k for k in s if k.startswith("env.") and k[4:] not in env_fields()]
     if bad_env:
-        raise InputError(f"{bad_env[0]}: unknown env field; allowed env.<{'|'.join(env_fields())}>")
+        raise InputError(f"{bad_env[0]}: got an unknown env field, allowed "
+                         f"env.<{'|'.join(env_fields())}>")
     n_step = s.get("n_step", OPTIONAL_DEFAULTS["n_step"])
     if n_step != 1 and s.get("replay") != "her":
-        raise InputError(f"n_step: got {n_step} with replay {s.get('replay')!r}; n-step "
-                         "returns need replay = her (it stores each episode in time order)")
+        raise InputError(f"n_step: got {n_step} with replay {s.get('replay')!r}, allowed 1 "
+                         "unless replay = her (n-step returns need each episode stored in "
+                         "time order)")
     if n_step > s.get("episode_length", 600):
         raise InputError(f"n_step: got {n_step}, allowed 1 .. episode_length "
                          f"({s.get('episode_length', 600)})")
     if s.get("replay") == "her":
         hold = s.get("env.hold_steps", 1)
         if any(h != 1 for h in (hold if isinstance(hold, (list, tuple)) else [hold])):
-            raise InputError(f"env.hold_steps: got {hold}, replay 'her' relabels exactly only "
-                             "with hold_steps = 1")
+            raise InputError(f"env.hold_steps: got {hold}, allowed 1 with replay 'her' (it "
+                             "relabels exactly only with hold_steps = 1)")
         need = (2 * s.get("episode_length", 600) + 1) * s.get("num_envs", 1)
         if s.get("buffer_size", need) < need:
-            raise InputError(f"buffer_size: got {s['buffer_size']}, replay 'her' needs >= "
-                             f"(2 * episode_length + 1) * num_envs = {need}")
+            raise InputError(f"buffer_size: got {s['buffer_size']}, allowed >= (2 * "
+                             f"episode_length + 1) * num_envs = {need} with replay 'her'")
     if s.get("buffer_size", 1) < s.get("num_envs", 1):
-        raise InputError(f"buffer_size: got {s['buffer_size']}, must be >= num_envs ({s['num_envs']})")
+        raise InputError(f"buffer_size: got {s['buffer_size']}, allowed >= num_envs ({s['num_envs']})")
     _check_ranges(s)
     return s
 

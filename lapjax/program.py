@@ -113,13 +113,13 @@ class TrainConfig:
             raise ValueError(f"warmup_steps: got {self.warmup_steps}, allowed >= 0")
         if self.buffer_size < self.num_envs:
             raise ValueError(
-                f"buffer_size: got {self.buffer_size}, must be >= num_envs ({self.num_envs})"
+                f"buffer_size: got {self.buffer_size}, allowed >= num_envs ({self.num_envs})"
             )
         if self.replay not in ("brax", "ring", "her"):
             raise ValueError(f"replay: got {self.replay!r}, allowed 'brax', 'ring' or 'her'")
         if self.n_step > 1 and self.replay != "her":
-            raise ValueError(f"n_step: got {self.n_step} with replay {self.replay!r}; n-step "
-                             "returns need replay 'her' (it stores episodes in time order)")
+            raise ValueError(f"n_step: got {self.n_step} with replay {self.replay!r}, allowed 1 "
+                             "unless replay = her (it stores episodes in time order)")
         if self.exploration not in ("eps", "gaussian", "ou"):
             raise ValueError(
                 f"exploration: got {self.exploration!r}, allowed 'eps', 'gaussian' or 'ou'"

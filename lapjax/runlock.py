@@ -66,8 +66,9 @@ def acquire(run_dir) -> RunLock:
         os.close(fd)
         pid = holder(run_dir)
         who = f"process {pid}" if pid is not None else "another process"
-        raise InputError(f"--out: {run_dir} is in use by {who} (lock {path}); one writer per "
-                         "run directory: wait for it to finish or stop it") from None
+        raise InputError(f"--out: got {str(run_dir)!r}, allowed a directory no other process is "
+                         f"writing (it is in use by {who}, lock {path}; one writer per run "
+                         "directory: wait for it to finish or stop it)") from None
     os.ftruncate(fd, 0)
     os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
     return RunLock(run_dir, fd)

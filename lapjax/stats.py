@@ -162,12 +162,3 @@ def summarize_reach(values: Sequence[float], seed: int = 0) -> dict:
     }
 
 
-def finite_or_none(x):
-    """JSON-friendly: NaN/inf -> None (inf means censored / not reached)."""
-    if isinstance(x, (list, tuple)):
-        return [finite_or_none(y) for y in x]
-    if isinstance(x, dict):
-        return {k: finite_or_none(y) for k, y in x.items()}
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x

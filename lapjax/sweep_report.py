@@ -53,13 +53,13 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import math
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from lapjax import jsonout
 from lapjax import stats
 from lapjax.errors import InputError
 
@@ -123,7 +123,9 @@ def load_results(sweep_dir) -> tuple[list[str], dict[str, list[str]], list[dict]
         raise InputError(f"{RESULTS}: got column(s) {', '.join(dup)} twice, allowed each column once")
     body = [(i + 2, r) for i, r in enumerate(rows[1:]) if any(c.strip() for c in r)]
     if not body:
-        raise InputError(f"{RESULTS}: got a header and no rows, allowed one row per run and evaluation")
+        raise InputError(f"{RESULTS}: got a header and no rows, allowed one row per run and "
+                         "evaluation: no evaluation yet (the sweep is running, or stopped "
+                         "before its first evaluation)")
     col = {c: i for i, c in enumerate(header)}
     candidates = [c for c in header if c not in ID_COLUMNS and c not in METRIC_COLUMNS
                   and c not in NOT_SETTING]
@@ -233,7 +235,7 @@ def report(sweep_dir, target: float = 0.95, *, plot: bool = True, n_resamples: i
     ``label``, ``setting`` (the columns that differ between settings), ``group``,
     ``runs``, ``seeds``, ``final_success``, ``steps_to_target``, ``ratio_to_min``),
     ``fixed`` (setting columns equal in every run), ``files``.  Censored values are
-    ``math.inf``; use :func:`lapjax.stats.finite_or_none` before writing JSON.
+    ``math.inf``; use :func:`lapjax.jsonout.dumps` to write JSON.
     """
     if not isinstance(target, (int, float)) or not 0.0 < float(target) <= 1.0:
         raise InputError(f"--target: got {target!r}, allowed 0 < target <= 1 (a success rate)")
@@ -455,7 +457,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     res = report(args.dir, target=args.target, plot=not args.no_plot)
     if args.json:
-        print(json.dumps(stats.finite_or_none(res), indent=1))
+        print(jsonout.dumps(res, indent=1))
     else:
         print(format_table(res))
         print("wrote " + ", ".join(res["files"]), file=sys.stderr)

@@ -8,6 +8,7 @@ import sys
 
 import pytest
 
+from lapjax import jsonout
 from lapjax.bench import sample_efficiency as se
 
 
@@ -18,7 +19,7 @@ def smoke(tmp_path_factory):
            "--seeds", "2", "--out", str(out), "--json"]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=1500, env=_FAST_COMPILE)
     assert res.returncode == 0, res.stderr[-3000:]
-    return out, json.loads(res.stdout), res
+    return out, jsonout.loads_strict(res.stdout), res
 
 
 # the smoke run checks that every method runs end to end, not its speed: XLA's
@@ -42,6 +43,15 @@ def test_smoke_json_has_every_method(smoke):
     assert rep["device"]["backend"] == "cpu" and rep["device"]["count"] >= 1
     for f in ("curves.csv", "episodes.csv", "results.json", "efficiency.png", "paper_figure.png"):
         assert (out / f).stat().st_size > 0
+
+
+def test_every_json_file_is_strict(smoke):
+    """results.json and each method's file: no NaN / Infinity (null where undefined)."""
+    out, _, _ = smoke
+    files = sorted(out.glob("*.json"))
+    assert len(files) >= 2 and any(f.name == "results.json" for f in files)
+    for f in files:
+        jsonout.loads_strict(f.read_text())
 
 
 def test_smoke_curves_count_env_steps_and_updates(smoke):

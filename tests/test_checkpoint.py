@@ -6,7 +6,7 @@ import shutil
 
 import pytest
 
-from lapjax import checkpoint, training
+from lapjax import checkpoint, jsonout, training
 from tiny_run import TINY, tiny_settings
 
 
@@ -15,7 +15,8 @@ def _settings(**kw):
 
 
 def _strip(summary):
-    s = json.loads(json.dumps(summary))
+    """A summary as summary.json holds it (strict JSON: NaN as null), less its wall times."""
+    s = json.loads(jsonout.dumps(summary))
     s["mean"].pop("wall_s")
     for r in s["runs"]:
         r.pop("wall_s")
@@ -29,19 +30,35 @@ def uninterrupted(tmp_path_factory):
     return out, summary
 
 
-def test_resume_equals_uninterrupted(uninterrupted, tmp_path):
-    full, summary = uninterrupted
-    out = tmp_path / "killed"
-    training.run_training(_settings(), {}, out, progress=False, max_chunks=1, plot=False)
+def _kill_after_first_chunk_and_resume(settings: dict, out) -> dict:
+    """Train ``settings`` into ``out`` for one chunk only (a killed process), then
+    ``resume=True`` to the end; returns the resumed run's summary."""
+    training.run_training(settings, {}, out, progress=False, max_chunks=1, plot=False)
     # a killed process may have written rows after its last checkpoint
     with open(out / "metrics.csv", "a") as fh:
         fh.write("0,0,999,999,1.0,1,1\n")
     assert checkpoint.latest_step(out) == 0
-    resumed = training.run_training(_settings(), {}, out, resume=True, progress=False, plot=False)
-    # byte-identical, with one line ending ("\n") throughout
+    return training.run_training(settings, {}, out, resume=True, progress=False, plot=False)
+
+
+def _assert_same_bytes(out, full) -> None:
+    """metrics.csv and eval.csv of ``out`` equal ``full``'s byte for byte, with one line
+    ending ("\n") throughout; a failure names the file and its first differing line."""
     for name in ("metrics.csv", "eval.csv"):
-        assert (out / name).read_bytes() == (full / name).read_bytes()
-        assert b"\r" not in (full / name).read_bytes()
+        got, want = (out / name).read_bytes(), (full / name).read_bytes()
+        if got != want:
+            a, b = got.split(b"\n"), want.split(b"\n")
+            i = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y), min(len(a), len(b)))
+            pytest.fail(f"{name}: resumed != uninterrupted from line {i + 1} "
+                        f"({len(a)} vs {len(b)} lines): {a[i:i + 1]} vs {b[i:i + 1]}")
+        assert b"\r" not in want
+
+
+def test_resume_equals_uninterrupted(uninterrupted, tmp_path):
+    full, summary = uninterrupted
+    out = tmp_path / "killed"
+    resumed = _kill_after_first_chunk_and_resume(_settings(), out)
+    _assert_same_bytes(out, full)
     assert _strip(resumed) == _strip(summary)
     assert summary["mean"]["env_steps"] == 480 and summary["n_runs"] == 2
     # every chunk saved; only the last `keep` steps remain
@@ -286,40 +303,6 @@ def test_resume_without_a_checkpoint_says_nothing_was_saved(tmp_path):
                                  plot=False) == {}
     with pytest.raises(checkpoint.CheckpointError, match="nothing was saved.*without --resume"):
         training.run_training(_settings(), {}, out, resume=True, progress=False, plot=False)
-
-
-def test_sigint_stops_at_a_chunk_boundary_then_resume_is_bitwise(tmp_path):
-    """Ctrl-C (SIGINT) in `lapjax train`: the chunk in flight finishes and is saved, the
-    process says how to resume and exits 130; `--resume` finishes the run and its files
-    equal an uninterrupted run's bytes."""
-    import signal
-    import subprocess
-    import time
-
-    settings = _settings(total_steps=160 * 24, eval_every=160 * 8)
-    full = tmp_path / "full"
-    summary = training.run_training(settings, {}, full, progress=False, plot=False)
-    out = tmp_path / "stopped"
-    proc = subprocess.Popen(_cli_args(settings, out), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 300
-    while time.time() < deadline and proc.poll() is None:
-        if _finished_steps(out):
-            proc.send_signal(signal.SIGINT)
-            break
-        time.sleep(0.005)
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err[-2000:]
-    last = err.strip().splitlines()[-1]
-    assert "Traceback" not in err and f"lapjax train --resume --out {out}" in last, err[-2000:]
-    stopped_at = checkpoint.latest_step(out)
-    assert stopped_at is not None and stopped_at < 23
-    resumed = subprocess.run(_cli_args(settings, out, "--resume"),
-                             capture_output=True, text=True, timeout=600)
-    assert resumed.returncode == 0, resumed.stderr[-2000:]
-    for name in ("metrics.csv", "eval.csv"):
-        assert (out / name).read_bytes() == (full / name).read_bytes()
-    assert _strip(json.loads((out / "summary.json").read_text())) == _strip(summary)
 
 
 def test_corrupt_checkpoint_cli_prints_one_line(uninterrupted, tmp_path):

@@ -2,11 +2,12 @@
 (tiny sizes) and its one JSON has every section; the paper protocol's time-bounded budget."""
 
 import importlib.util
-import json
 import subprocess
 from pathlib import Path
 
 import pytest
+
+from lapjax import jsonout
 
 ROOT = Path(__file__).parents[1]
 SECTIONS = ["info", "env", "learner_paper", "learner_fast", "paper_protocol", "fast_to_95", "sweep"]
@@ -25,7 +26,7 @@ def small(tmp_path_factory):
     p = subprocess.run([str(ROOT / "benchmarks" / "gpu.sh"), "--small", "--out", str(out)],
                        capture_output=True, text=True, timeout=1200, cwd=ROOT)
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
-    return out, json.loads((out / "gpu.json").read_text()), p.stdout
+    return out, jsonout.loads_strict((out / "gpu.json").read_text()), p.stdout
 
 
 def test_small_run_has_every_section(small):

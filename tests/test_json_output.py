@@ -1,5 +1,6 @@
-"""Every command with ``--json`` prints only JSON on stdout, in a fresh process (where
-brax's import-time noise and progress output would land first); stderr may carry noise."""
+"""Every command with ``--json`` prints only strict JSON on stdout (no NaN / Infinity), in a
+fresh process (where brax's import-time noise and progress output would land first);
+stderr may carry noise.  Every JSON file a run writes is strict too."""
 
 import json
 import os
@@ -8,7 +9,7 @@ import sys
 
 import pytest
 
-from lapjax import training
+from lapjax import jsonout, training
 from tiny_run import tiny_settings
 
 
@@ -18,9 +19,23 @@ def _json_stdout(*argv: str, timeout: int = 600, env_extra: dict | None = None):
                        text=True, timeout=timeout, env=env)
     assert p.returncode == 0, p.stderr[-2000:]
     try:
-        return json.loads(p.stdout)
-    except json.JSONDecodeError:
-        pytest.fail(f"lapjax {' '.join(argv)}: stdout is not JSON: {p.stdout[:300]!r}")
+        return jsonout.loads_strict(p.stdout)
+    except ValueError:  # json.JSONDecodeError is one
+        pytest.fail(f"lapjax {' '.join(argv)}: stdout is not strict JSON: {p.stdout[:300]!r}")
+
+
+def test_strict_dumps_writes_null_for_nan_and_inf():
+    import math
+
+    import numpy as np
+
+    x = {"a": math.nan, "b": [math.inf, -math.inf, 1.5], "c": np.float32("nan"),
+         "d": np.float64(2.0), "e": (np.int32(3), None, "NaN")}
+    text = jsonout.dumps(x)
+    assert jsonout.loads_strict(text) == {"a": None, "b": [None, None, 1.5], "c": None,
+                                          "d": 2.0, "e": [3, None, "NaN"]}
+    with pytest.raises(ValueError, match="not strict JSON"):
+        jsonout.loads_strict(json.dumps({"a": math.nan}))  # what json.dumps writes by default
 
 
 def test_brax_import_prints_nothing_on_stdout():
@@ -42,6 +57,13 @@ def test_evaluate_json(tmp_path):
                           progress=False, plot=False)
     d = _json_stdout("evaluate", "--run", str(out), "--n", "16", "--json")
     assert d["n"] == 16 and len(d["runs"]) == 2
+    # after 160 env steps no lesion is completed: the medians are undefined -> null
+    assert d["mean"]["success_rate"] == 0.0
+    assert d["mean"]["median_steps_to_target"] is None
+    files = sorted(out.rglob("*.json"))
+    assert {"run.json", "summary.json"} <= {f.name for f in files}
+    for f in files:
+        jsonout.loads_strict(f.read_text())
 
 
 def _assert_device_record(d, precision="default"):

@@ -35,7 +35,7 @@ def test_action_smoothing_settings_are_checked():
     on = presets.apply_overrides(presets.preset("fast"), {"action_smoothing": True,
                                                           "smooth_temporal": 0.5})
     assert on["smooth_temporal"] == 0.5 and on["action_smoothing"] is True
-    with pytest.raises(InputError, match="smooth_temporal: got 0.5, which needs action_smoothing"):
+    with pytest.raises(InputError, match="smooth_temporal: got 0.5, allowed 0 unless action_smoothing"):
         presets.apply_overrides(presets.preset("fast"), {"smooth_temporal": 0.5})
     with pytest.raises(InputError, match="smooth_spatial: got"):
         presets.validate({**presets.preset("fast"), "smooth_spatial": [0.0, 0.1]})  # a grid

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, strategies as st
 from scipy import stats as sps
 
-from lapjax import stats
+from lapjax import jsonout, stats
 
 
 @given(st.lists(st.floats(0, 1e6, allow_nan=False), min_size=1, max_size=40))
@@ -49,7 +49,7 @@ def test_bootstrap_ci_matches_direct_resampling_and_covers():
 def test_bootstrap_with_censoring_has_an_open_end():
     lo, hi = stats.bootstrap_ci([10.0, 20.0, math.inf, math.inf, 30.0], stats.median)
     assert math.isfinite(lo) and math.isinf(hi)
-    assert stats.finite_or_none({"a": [math.inf, 1.0]}) == {"a": [None, 1.0]}
+    assert jsonout.finite_or_none({"a": [math.inf, 1.0]}) == {"a": [None, 1.0]}
 
 
 @given(st.lists(st.floats(-1e6, 1e6, allow_nan=False), min_size=1, max_size=30),

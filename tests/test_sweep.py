@@ -186,6 +186,19 @@ def test_kill_mid_sweep_then_rerun_equals_uninterrupted(runs, tmp_path):
         sweep.run_sweep(sweep.spec_from_dict(other), out, progress=False)
 
 
+def test_every_json_file_is_strict(runs):
+    """sweep.json, every group's run.json / summary.json and checkpoint metadata parse with
+    NaN and Infinity refused."""
+    from lapjax import jsonout
+
+    _, ref, four = runs
+    files = sorted(ref.rglob("*.json")) + sorted(four.rglob("*.json"))
+    names = {f.name for f in files}
+    assert {"sweep.json", "run.json", "summary.json"} <= names, names
+    for f in files:
+        jsonout.loads_strict(f.read_text())
+
+
 def test_group_is_a_run_directory(runs, capsys):
     _, ref, _ = runs
     g = ref / "groups" / "g001"

@@ -212,7 +212,7 @@ def _bad(tmp_path, text: str):
 
 @pytest.mark.parametrize("case,needle", [
     ("missing_dir", "DIR"), ("a_file", "DIR"), ("no_results", "results.csv"),
-    ("empty", "empty"), ("header_only", "no rows"), ("no_column", "success_rate"),
+    ("empty", "empty"), ("header_only", "no evaluation yet (the sweep is running"), ("no_column", "success_rate"),
     ("ragged", "fields"), ("not_a_number", "success_rate"), ("rate_above_one", "success_rate"),
     ("binary", "results.csv"), ("target", "--target"), ("duplicate_seed", "seed"),
     ("negative_steps", "env_steps"), ("final_not_01", "final"), ("final_early", "final = 1"),

@@ -84,8 +84,9 @@ class NetworkSpec:
         if self.policy_delay < 1:
             raise ValueError(f"policy_delay: got {self.policy_delay}, allowed >= 1")
         if self.action_smoothing and self.batch_norm:
-            raise ValueError("action_smoothing: needs batch_norm = False (the smoothness terms "
-                             "evaluate the actor on extra batches, which would move BN statistics)")
+            raise ValueError("action_smoothing: got True with batch_norm = True, allowed True only "
+                             "with batch_norm = False (the smoothness terms evaluate the actor "
+                             "on extra batches, which would move BN statistics)")
 
     @property
     def n_critics(self) -> int:

@@ -77,8 +77,8 @@ class HERReplay:
         self.slots = max_replay_size // num_envs
         if self.slots < 2 * window + 1:
             raise ValueError(
-                f"buffer_size: got {max_replay_size}, replay 'her' needs at least "
-                f"(2 * episode_length + 1) * num_envs = {(2 * window + 1) * num_envs}")
+                f"buffer_size: got {max_replay_size}, allowed >= (2 * episode_length + 1) * "
+                f"num_envs = {(2 * window + 1) * num_envs} with replay 'her'")
         flat, self._unflatten = flatten_util.ravel_pytree(dummy_row)
         self.row_size = flat.shape[0]
         self.num_envs, self.goal_size = num_envs, goal_size

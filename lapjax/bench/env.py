@@ -22,13 +22,13 @@ and (a) with (c).
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import sys
 import time
 
 import numpy as np
 
+from lapjax import jsonout
 from lapjax.errors import InputError
 
 DEFAULT_SIZES = (1, 64, 1024, 4096, 16384)
@@ -316,10 +316,10 @@ def run(args: argparse.Namespace) -> int:
     if args.json is None:
         print(format_table(res))
     elif args.json == "-":
-        print(json.dumps(res, indent=2))
+        print(jsonout.dumps(res, indent=2))
     else:
         with open(args.json, "w") as f:
-            json.dump(res, f, indent=2)
+            f.write(jsonout.dumps(res, indent=2))
         print(format_table(res))
         print(f"wrote {args.json}")
     return 0

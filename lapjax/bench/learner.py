@@ -17,10 +17,10 @@ buffers (32-32-8 / 32-32, buffer 4096) so the whole benchmark runs in seconds (t
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 
+from lapjax import jsonout
 from lapjax.errors import InputError
 
 CPU_SEEDS = (1, 8, 32)
@@ -144,11 +144,11 @@ def run(args) -> int:
     networks = _parse_list(args.networks, "--networks", NETWORKS)
     if args.iters < 1:
         raise InputError(f"--iters: got {args.iters}, allowed >= 1")
+    if args.time_limit is not None and args.time_limit <= 0:  # before anything is printed
+        raise InputError(f"--time-limit: got {args.time_limit}, allowed > 0")
     dev = device_record()
     if not args.json:
         print(f"learner benchmark on {device_label(dev)}", flush=True)
-    if args.time_limit is not None and args.time_limit <= 0:
-        raise InputError(f"--time-limit: got {args.time_limit}, allowed > 0")
     rows, skipped = [], []
     t_start, last = time.time(), 0.0
     for name in networks:
@@ -169,7 +169,7 @@ def run(args) -> int:
            "iters": args.iters, "cases": rows, "replay_insert": replay,
            "skipped_for_time": skipped}
     if args.json:
-        print(json.dumps(res, indent=1))
+        print(jsonout.dumps(res, indent=1))
     else:
         if skipped:
             print(f"skipped for --time-limit {args.time_limit:g} s: "

@@ -318,7 +318,8 @@ def train_peer(method: str, *, seed: int, total_steps: int, eval_every: int,
     hp = dict(SAC_DEFAULTS if method == "sac" else PPO_DEFAULTS)
     bad = sorted(set(hparams or {}) & _OWNED)
     if bad:
-        raise InputError(f"hparams: {bad} are set by train_peer itself")
+        raise InputError(f"hparams: got {bad}, allowed keys other than those train_peer sets "
+                         "itself")
     hp.update(hparams or {})
     if num_envs is not None:
         hp["num_envs"] = int(num_envs)

@@ -6,11 +6,11 @@ NumPy/SciPy per-lesion reference (:mod:`lapjax.reference`), measured in the same
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import numpy as np
 
+from lapjax import jsonout
 from lapjax.errors import InputError
 
 
@@ -70,11 +70,14 @@ def run_bench(sizes, ref_lesions: int, repeats: int, seed: int) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    if any(n < 1 for n in args.sizes) or args.ref_lesions < 1 or args.repeats < 1:
-        raise InputError("--sizes, --ref-lesions and --repeats must be >= 1")
+    if any(n < 1 for n in args.sizes):
+        raise InputError(f"--sizes: got {' '.join(map(str, args.sizes))}, allowed integers >= 1")
+    for flag, v in (("--ref-lesions", args.ref_lesions), ("--repeats", args.repeats)):
+        if v < 1:
+            raise InputError(f"{flag}: got {v}, allowed >= 1")
     out = run_bench(args.sizes, args.ref_lesions, args.repeats, args.seed)
     if args.json:
-        print(json.dumps(out))
+        print(jsonout.dumps(out))
         return 0
     from lapjax.commands.info import device_label
 

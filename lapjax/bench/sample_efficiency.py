@@ -61,6 +61,7 @@ import sys
 import time
 from pathlib import Path
 
+from lapjax import jsonout
 from lapjax import presets
 from lapjax.errors import InputError
 
@@ -459,7 +460,8 @@ def run(args) -> int:
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise InputError(f"--out: cannot create {str(out)!r} ({e.strerror})") from None
+        raise InputError(f"--out: got {str(out)!r}, allowed a directory that can be created "
+                         f"({e.strerror})") from None
 
     def log(msg):
         print(msg, file=sys.stderr, flush=True)
@@ -486,7 +488,9 @@ def run(args) -> int:
             same_settings = m in PEER_METHODS or old.get("settings") == wanted
             if old.get("protocol") == proto and same_settings:
                 log(f"{m}: finished earlier with the same protocol and settings, reusing {path}")
-                old["curves"] = {int(k): v for k, v in old["curves"].items()}
+                # strict JSON stored an undefined statistic (NaN) as null
+                old["curves"] = {int(k): [{f: math.nan if x is None else x for f, x in p.items()}
+                                          for p in v] for k, v in old["curves"].items()}
                 old["method"] = m  # its settings are this method's, whatever it was called then
                 results.append(old)
                 continue
@@ -501,7 +505,7 @@ def run(args) -> int:
                              eval_n=args.eval_n, lesion_seed=args.lesion_seed, log=log)
         res["protocol"] = proto
         tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(res))
+        tmp.write_text(jsonout.dumps(res))
         tmp.replace(path)
         results.append(res)
 
@@ -514,15 +518,13 @@ def run(args) -> int:
                            "task": "5 mm / 0.05 rad per step / 600 steps, random lesions",
                            "smoke": bool(args.smoke)},
               "methods": rows, "paper_reported": PAPER_REPORTED}
-    from lapjax.stats import finite_or_none
-
-    report = finite_or_none(report)
+    report = jsonout.finite_or_none(report)
     write_tables(out, results)
-    (out / "results.json").write_text(json.dumps(report, indent=1))
+    (out / "results.json").write_text(jsonout.dumps(report, indent=1))
     if not args.no_plot:
         plot(out, results)
     if args.json:
-        print(json.dumps(report, indent=1))
+        print(jsonout.dumps(report, indent=1))
     else:
         print(table(rows))
         print(f"-> {out}/results.json, curves.csv, episodes.csv"

@@ -33,6 +33,7 @@ import subprocess
 import sys
 import time
 
+from lapjax import jsonout
 from lapjax.errors import InputError
 
 RUNS = (1, 8, 32, 128)
@@ -244,7 +245,7 @@ def run(args: argparse.Namespace) -> int:
         forced = os.environ.get("JAX_NUM_CPU_DEVICES") if jax.default_backend() == "cpu" else None
         res["forced_cpu_devices"] = int(forced) if forced else None
     if args.json:
-        print(json.dumps(res, indent=1))
+        print(jsonout.dumps(res, indent=1))
     else:
         print(format_table(res))
     return 0

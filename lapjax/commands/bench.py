@@ -23,7 +23,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
             if e.name != f"lapjax.bench.{name.replace('-', '_')}":
                 raise
             continue
-        bp = sub.add_parser(name, help=help_, description=help_)
+        bp = sub.add_parser(name, help=help_.replace("%", "%%"),  # argparse %-formats help
+                            description=help_)
         mod.add_arguments(bp)
         bp.set_defaults(_bench_module=mod)
 

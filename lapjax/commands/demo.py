@@ -1,4 +1,7 @@
-"""``lapjax demo``: the README's main job, on a small budget (400k env steps of the fast preset; measured 4 min 46 s on 2 CPU cores).
+"""``lapjax demo``: the README's main job, on a small budget (400k env steps of the fast preset).
+
+``lapjax demo`` took 4 min 46 s on this project's 2-core CPU machine (2026-12-14, load not
+recorded).
 
 Plans the paper's example lesion (incision, base, entry angle), trains the ``fast``
 preset for ``--total-steps`` env steps, prints the evaluation success rate and
@@ -14,7 +17,7 @@ from pathlib import Path
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="runs/demo", help="run directory (default runs/demo)")
     p.add_argument("--total-steps", type=int, default=400_000,
-                   help="training env steps (default 400000; measured 4 min 46 s on 2 CPU cores)")
+                   help="training env steps (default 400000: about 5 min on a 2-core CPU)")
     p.add_argument("--eval-n", type=int, default=1000, help="evaluation lesions")
     p.add_argument("--no-progress", action="store_true")
 
@@ -29,14 +32,14 @@ def run(args) -> int:
 
     if args.total_steps < 1:
         raise InputError(f"--total-steps: got {args.total_steps}, allowed >= 1")
+    settings = presets.apply_overrides(presets.preset("fast"), {  # before anything is printed
+        "total_steps": args.total_steps, "eval_n": args.eval_n,
+        "chunk_steps": min(presets.FAST["chunk_steps"], args.total_steps),
+        "eval_every": args.total_steps})
     params = PlannerParams.paper()
     lesion = jnp.asarray([0.035, 0.02, 0.03], jnp.float32)
     print("Plan of the paper's example lesion:")
     print(plan_cmd.report(plan_cmd.plan_to_dict(plan(params, lesion), params)))
-    settings = presets.apply_overrides(presets.preset("fast"), {
-        "total_steps": args.total_steps, "eval_n": args.eval_n,
-        "chunk_steps": min(presets.FAST["chunk_steps"], args.total_steps),
-        "eval_every": args.total_steps})
     out = Path(args.out)
     if (out / "checkpoints").exists():  # a previous demo: start afresh, unless in use
         import shutil

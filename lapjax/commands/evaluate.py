@@ -7,9 +7,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 
+from lapjax import jsonout
 from lapjax.errors import InputError
 
 
@@ -47,7 +47,7 @@ def evaluate_run(run_dir, lesion_seed: int | None = None, n: int | None = None) 
 def run(args) -> int:
     res = evaluate_run(args.run, args.lesion_seed, args.n)
     if args.json:
-        print(json.dumps(res, indent=1))
+        print(jsonout.dumps(res, indent=1))
         return 0
     cols = ["success_rate", "median_steps_to_target", "p90_steps_to_target",
             "median_min_steps", "median_ratio_to_min", "mean_total_reward"]

@@ -14,8 +14,9 @@ the ``XLA_FLAGS`` / ``JAX_*`` environment in force.
 from __future__ import annotations
 
 import argparse
-import json
 import os
+
+from lapjax import jsonout
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -93,7 +94,7 @@ def device_label(rec: dict) -> str:
 def run(args) -> int:
     info = collect()
     if args.json:
-        print(json.dumps(info, indent=1))
+        print(jsonout.dumps(info, indent=1))
         return 0
     v = info["versions"]
     print("versions  " + "  ".join(f"{k} {v[k]}" for k in v))

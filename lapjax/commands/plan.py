@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 
 import numpy as np
 
+from lapjax import jsonout
 from lapjax.errors import InputError
 
 PRESETS = ("paper",)
@@ -154,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
     res = jax.jit(lambda p, l: plan(p, l, n_azimuth=args.n_azimuth, curve=args.curve))(params, np.asarray(lesion, np.float32))
     d = plan_to_dict(res, params)
     if args.json:
-        print(json.dumps(d))
+        print(jsonout.dumps(d))
     else:
         print(report(d))
     if args.plot:
