@@ -5,6 +5,10 @@ Public API (lazy: importing :mod:`lapjax` does not import brax or the learner):
 * planner: :class:`PlannerParams`, :func:`plan`, :class:`Plan`, :class:`Reason`, :func:`validate`
 * environment: :class:`LaparoscopeEnv`, :class:`EnvParams`
 * learner: :func:`make_train`, :class:`TrainConfig`
+
+With gymnasium installed, ``import lapjax`` also registers the gymnasium ids
+``"lapjax/Laparoscope-v0"`` and ``"lapjax/LaparoscopeGoal-v0"`` (lazily: when gymnasium is
+imported; :mod:`lapjax._gymreg`).
 """
 
 from __future__ import annotations
@@ -26,6 +30,10 @@ _EXPORTS = {
 }
 
 __all__ = sorted(_EXPORTS) + ["__version__"]
+
+from lapjax import _gymreg  # noqa: E402  (imports neither gymnasium nor JAX)
+
+_gymreg.install()
 
 
 def __getattr__(name: str):

@@ -47,7 +47,19 @@
   success against 94.1 % with ``fine``, so the preset keeps ``fine``.
 
 Register more with :func:`register`; a descriptor is ``fn(mech, m) -> (dim,) array``
-and its static ``dim``.
+and its static ``dim`` (and, optionally, ``bounds(params) -> (low, high)``).
+
+Bounds (:func:`bounds`, the gymnasium adapter's observation space): every feature of the
+four descriptors above has a finite range.  Angles, cos / sin, tanh and the on-target flag
+are exact (``[-1, 1]`` or ``[0, 1]``).  Lengths are bounded by the workspace
+(:func:`workspace`, from the env's parameters): with ``R = a2 + a3 + a4`` and the base
+``P_b`` fixed by the planner parameters, ``|o2 - P_b| = a2``, ``|o3 - P_b| <= a2 + a3``,
+``|P_f - P_b| <= R``, ``|P_e - P_b| <= R + L``; the incision lies on the abdominal wall, so
+``|P_i| <= max(a_p, b_p)``; the lesion lies in its sampling box, so ``|P_l| <= rho_l``
+(the box's farthest corner in x-y); hence ``L = |P_l - P_i| <= max(a_p, b_p) + rho_l``,
+``|P_f P_i| <= R + |P_b| + max(a_p, b_p)`` and ``|P_e P_l| <= R + L_max + |P_b| + rho_l``.
+Each such bound is widened by 1 % (float32 rounding; they are far from tight anyway).
+A descriptor registered without bounds gets ``(-inf, inf)``.
 """
 
 from __future__ import annotations
@@ -66,13 +78,15 @@ class Descriptor(NamedTuple):
     fn: Callable[[MechState, Measurement], jax.Array]
     dim: int
     doc: str
+    bounds: Callable | None = None  # bounds(params: EnvParams) -> (low, high) NumPy (dim,)
 
 
 _REGISTRY: dict[str, Descriptor] = {}
 
 
-def register(name: str, fn: Callable[[MechState, Measurement], jax.Array], dim: int, doc: str = "") -> None:
-    _REGISTRY[name] = Descriptor(fn, int(dim), doc)
+def register(name: str, fn: Callable[[MechState, Measurement], jax.Array], dim: int, doc: str = "",
+             bounds: Callable | None = None) -> None:
+    _REGISTRY[name] = Descriptor(fn, int(dim), doc, bounds)
 
 
 def get(name: str) -> Descriptor:
@@ -140,7 +154,98 @@ def margin(mech: MechState, m: Measurement) -> jax.Array:
     ]).astype(jnp.float32)
 
 
-register("joints", joints, 3, "descriptor one: joint angles / pi")
-register("paper20", paper20, 20, "descriptor two: joints, distances, flag, positions, offsets")
-register("fine", fine, 20, "cos/sin joints, goal offsets at three scales, heading error")
-register("margin", margin, 24, "fine + each distance's margin to the 5 mm tolerance")
+# =========================================================================== bounds
+
+class Workspace(NamedTuple):
+    """Host-side length bounds of every episode of an env's parameters (metres); see the
+    module docstring.  ``base`` is ``P_b`` (2,)."""
+
+    a2: float
+    a23: float  # a2 + a3
+    reach: float  # R = a2 + a3 + a4
+    base: "object"  # np.ndarray (2,)
+    wall: float  # max |P_i|: the abdomen's footprint
+    lesion: float  # max |P_l|: the lesion box's farthest x-y corner
+    scope: float  # max L = |P_l - P_i|
+    d_fixed: float  # max |P_f P_i|
+    d_tip: float  # max |P_e P_l|
+
+
+_PAD = 1.01  # widening of the derived (inexact) bounds
+
+
+def workspace(params) -> Workspace:
+    """The :class:`Workspace` of an (unbatched) :class:`lapjax.env.EnvParams`."""
+    import numpy as np
+
+    pp = params.planner
+    a2, a3, a4 = (float(np.asarray(x)) for x in (pp.a2, pp.a3, pp.a4))
+    reach = a2 + a3 + a4
+    base = np.asarray(pp.base_xy, np.float64).reshape(2)
+    wall = max(float(np.asarray(pp.a_p)), float(np.asarray(pp.b_p)))
+    corner = np.maximum(np.abs(np.asarray(params.lesion_low, np.float64)),
+                        np.abs(np.asarray(params.lesion_high, np.float64)))[:2]
+    lesion = float(np.linalg.norm(corner))
+    scope = wall + lesion
+    nb = float(np.linalg.norm(base))
+    return Workspace(a2=a2, a23=a2 + a3, reach=reach, base=base, wall=wall, lesion=lesion,
+                     scope=scope, d_fixed=reach + nb + wall, d_tip=reach + scope + nb + lesion)
+
+
+def _sym(*pairs):
+    """(low, high) float32 of ``(bound, count)`` pairs, each feature in ``[-b, b]``."""
+    import numpy as np
+
+    high = np.concatenate([np.full(n, b, np.float64) for b, n in pairs])
+    return (-high).astype(np.float32), high.astype(np.float32)
+
+
+def _joints_bounds(params):
+    return _sym((1.0, 3))
+
+
+def _paper20_bounds(params):
+    ws = workspace(params)
+    r = ws.reach
+    df, de = _PAD * ws.d_fixed / r, _PAD * ws.d_tip / r
+    low, high = _sym((1.0, 3), (df, 1), (de, 1), (1.0, 1), (_PAD * ws.a2 / r, 2),
+                     (_PAD * ws.a23 / r, 2), (_PAD, 2), (_PAD * (r + ws.scope) / r, 2),
+                     (df, 2), (de, 2), (1.0, 2))
+    low[3:6] = 0.0  # the two distances and the flag are >= 0
+    return low, high
+
+
+def _fine_bounds(params):
+    ws = workspace(params)
+    r = ws.reach
+    return _sym((1.0, 6), (_PAD * ws.d_fixed / r, 2), (1.0, 2), (_PAD * ws.d_tip / r, 2),
+                (1.0, 2), (1.0, 2), (1.0, 4))
+
+
+def _margin_bounds(params):
+    import numpy as np
+
+    low, high = _fine_bounds(params)
+    return np.concatenate([low, -np.ones(4, np.float32)]), np.concatenate([high, np.ones(4, np.float32)])
+
+
+def bounds(name: str, params):
+    """``(low, high)`` float32 arrays (dim,) that every observation of descriptor ``name``
+    lies in, for an env with these (unbatched) parameters; ``(-inf, inf)`` for a
+    descriptor registered without bounds.  Derivation in the module docstring."""
+    import numpy as np
+
+    d = get(name)
+    if d.bounds is None:
+        return np.full(d.dim, -np.inf, np.float32), np.full(d.dim, np.inf, np.float32)
+    low, high = d.bounds(params)
+    return np.asarray(low, np.float32), np.asarray(high, np.float32)
+
+
+register("joints", joints, 3, "descriptor one: joint angles / pi", _joints_bounds)
+register("paper20", paper20, 20, "descriptor two: joints, distances, flag, positions, offsets",
+         _paper20_bounds)
+register("fine", fine, 20, "cos/sin joints, goal offsets at three scales, heading error",
+         _fine_bounds)
+register("margin", margin, 24, "fine + each distance's margin to the 5 mm tolerance",
+         _margin_bounds)

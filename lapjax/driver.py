@@ -15,6 +15,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from lapjax import jsonout
 from lapjax.errors import InputError
 from lapjax.evaluation import EvalOut, eval_keys, summarize_eval
 from lapjax.program import (
@@ -96,39 +97,143 @@ def _eval_rows(ev: EvalOut, runs, env_steps: int, final: bool) -> tuple[list[lis
 
 
 class Interrupted(KeyboardInterrupt):
-    """Ctrl-C stopped training at a chunk boundary, after that chunk's checkpoint; the
-    message says how to resume."""
+    """Ctrl-C or SIGTERM stopped training at a chunk boundary, after that chunk's
+    checkpoint; the message says how to resume.  ``exit_code``: 130 after SIGINT, 143
+    after SIGTERM (128 + the signal number, the shell's convention)."""
+
+    def __init__(self, message: str = "", exit_code: int = 130):
+        super().__init__(message)
+        self.exit_code = exit_code
 
 
-class _DeferredSigint:
-    """While training: the first Ctrl-C (SIGINT) asks to stop at the next chunk boundary
-    (``flag["stop"]``); it also restores the default action, so a second Ctrl-C aborts
-    at once (the previous checkpoint stays intact).  A no-op off the main thread."""
+TERM_GRACE_ENV = "LAPJAX_TERM_GRACE_S"
+TERM_GRACE_S = 60.0  # default time the chunk in flight gets after a SIGTERM
+
+
+class _DeferredStop:
+    """While training: the first SIGINT (Ctrl-C) or SIGTERM (what Slurm, ``timeout`` and
+    ``kill`` send) asks to stop at the next chunk boundary, after its checkpoint
+    (``flag["stop"]``, ``flag["signal"]``); a second one of either aborts at once (the last
+    checkpoint stays intact).
+
+    After a SIGTERM the chunk in flight gets a grace period (``LAPJAX_TERM_GRACE_S``,
+    default 60 s): if its checkpoint is not written by then, the process says which
+    checkpoint it keeps and how many env steps per run are lost, and exits 143.  Python
+    runs signal handlers only between bytecodes, not while the main thread waits for a
+    compiled chunk, so the signals are also written to a wakeup socket
+    (``signal.set_wakeup_fd``) that a watcher thread reads as they arrive; the watcher
+    keeps the grace period and the second-signal abort.  A no-op off the main thread."""
+
+    SIGNALS = ("SIGINT", "SIGTERM")
 
     def __enter__(self) -> dict:
         import signal
+        import socket
         import threading
 
-        self.flag = {"stop": False}
-        self.old = None
-        if threading.current_thread() is threading.main_thread():
-            self.old = signal.signal(signal.SIGINT, self._on_sigint)
+        self.flag = {"stop": False, "signal": None, "saved_env_steps": None}
+        self.old, self._sock = {}, None
+        if threading.current_thread() is not threading.main_thread():
+            return self.flag
+        for name in self.SIGNALS:
+            self.old[name] = signal.signal(getattr(signal, name), self._on_signal)
+        self._sock = socket.socketpair()
+        for s in self._sock:
+            s.setblocking(False)
+        self._sock[1].setblocking(True)
+        self._old_fd = signal.set_wakeup_fd(self._sock[0].fileno(), warn_on_full_buffer=False)
+        self._done = threading.Event()
+        threading.Thread(target=self._watch, name="lapjax-signals", daemon=True).start()
         return self.flag
 
-    def _on_sigint(self, signum, frame) -> None:
+    def _on_signal(self, signum, frame) -> None:
         import signal
         import sys
 
-        self.flag["stop"] = True
-        signal.signal(signal.SIGINT, signal.SIG_DFL)
-        print("\nlapjax: Ctrl-C: stopping after the current chunk and its checkpoint "
-              "(Ctrl-C again aborts at once)", file=sys.stderr, flush=True)
+        if self.flag["stop"]:  # the watcher aborts on a second signal; here too, in case
+            self._abort(signum)
+        name = signal.Signals(signum).name
+        self.flag["stop"], self.flag["signal"] = True, name
+        what = "Ctrl-C" if name == "SIGINT" else name
+        print(f"\nlapjax: {what}: stopping after the current chunk and its checkpoint "
+              "(a second Ctrl-C or SIGTERM aborts at once)", file=sys.stderr, flush=True)
+
+    def _watch(self) -> None:
+        """Signals as they arrive (the C-level handler writes each one's number)."""
+        import signal
+        import threading
+
+        seen, timer = 0, None
+        while not self._done.is_set():
+            try:
+                data = self._sock[1].recv(64)
+            except OSError:
+                return
+            if not data:
+                return
+            for signum in data:
+                if signum not in (signal.SIGINT, signal.SIGTERM):
+                    continue
+                seen += 1
+                if seen > 1:
+                    self._abort(signum)
+                if signum == signal.SIGTERM and timer is None:
+                    import os
+
+                    grace = float(os.environ.get(TERM_GRACE_ENV, TERM_GRACE_S))
+                    timer = threading.Timer(grace, self._give_up, args=(grace,))
+                    timer.daemon = True
+                    timer.start()
+        if timer is not None:
+            timer.cancel()
+
+    def _lost(self) -> str:
+        saved = self.flag["saved_env_steps"]
+        return ("no checkpoint was saved by this process" if saved is None else
+                f"the last checkpoint (env step {saved} per run) is kept and what was trained "
+                "after it is lost")
+
+    def _abort(self, signum) -> None:
+        import os
+        import signal
+        import sys
+
+        if self._done.is_set():
+            return
+        print(f"lapjax: second signal ({signal.Signals(signum).name}): aborting; {self._lost()}; "
+              "rerun the same command with --resume (train) or as it was (sweep) to continue",
+              file=sys.stderr, flush=True)
+        os._exit(128 + int(signum))
+
+    def _give_up(self, grace: float) -> None:
+        import os
+        import sys
+
+        if self._done.is_set():
+            return
+        print(f"lapjax: SIGTERM: the chunk in flight did not finish within {grace:g} s "
+              f"({TERM_GRACE_ENV}); exiting: {self._lost()}; rerun the same command with "
+              "--resume (train) or as it was (sweep) to continue", file=sys.stderr, flush=True)
+        os._exit(143)
+
+    def exit_code(self) -> int:
+        return 143 if self.flag["signal"] == "SIGTERM" else 130
 
     def __exit__(self, *exc) -> None:
         import signal
 
-        if self.old is not None:
-            signal.signal(signal.SIGINT, self.old)
+        if self._sock is None:
+            return
+        self._done.set()
+        signal.set_wakeup_fd(self._old_fd)
+        try:
+            self._sock[0].send(b"\0")  # wakes the watcher, which then sees _done and ends
+        except OSError:
+            pass
+        for name, old in self.old.items():
+            signal.signal(getattr(signal, name), old)
+        for s in self._sock:
+            s.close()
 
 
 # =========================================================================== devices
@@ -353,7 +458,7 @@ def _agree(flag: bool) -> bool:
 
 def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = False,
                  progress: bool = True, max_chunks: int | None = None,
-                 plot: bool = True, mesh=None, on_chunk=None) -> dict:
+                 plot: bool = True, mesh=None, on_chunk=None, tracker=None) -> dict:
     """Train every run (grid point x seed) as one vmapped program; write DIR's files.
 
     One writer per run directory: the whole call holds ``DIR/.lock``
@@ -376,6 +481,10 @@ def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = F
     killed process; ``resume=True`` continues).  ``on_chunk(info)``, if given, is called
     after every chunk's checkpoint with ``env_steps`` (this chunk's, all runs), ``success``
     (episodes that ended in it) and ``eval`` (the latest mean evaluation success or None).
+    ``tracker`` (a :class:`lapjax.tracking.Tracker`, process 0 only) is started before the
+    first chunk (with the env steps of the checkpoint a resume continues from), given
+    every chunk's metrics.csv / eval.csv rows and host ChunkOut after its checkpoint, and
+    closed at the end, also after an error.
     Returns the summary dict (``{}`` when stopped before the end).
     """
     from pathlib import Path
@@ -386,19 +495,24 @@ def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = F
     if resume:
         read_run_record(out)  # not a run directory: refused before anything is created
     lock = runlock.acquire(out) if jax.process_index() == 0 else None
+    ok = False
     try:
-        with _DeferredSigint() as flag:
-            return _train_locked(settings, grid, out, resume=resume, progress=progress,
-                                 max_chunks=max_chunks, plot=plot, stop=flag, mesh=mesh,
-                                 on_chunk=on_chunk)
+        with _DeferredStop() as flag:
+            summary = _train_locked(settings, grid, out, resume=resume, progress=progress,
+                                    max_chunks=max_chunks, plot=plot, stop=flag, mesh=mesh,
+                                    on_chunk=on_chunk, tracker=tracker)
+        ok = True
+        return summary
     finally:
+        if tracker is not None:
+            tracker.close(ok)
         if lock is not None:
             lock.release()
 
 
 def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progress: bool,
                   max_chunks: int | None, plot: bool, stop: dict, mesh=None,
-                  on_chunk=None) -> dict:
+                  on_chunk=None, tracker=None) -> dict:
     """:func:`run_training` with DIR locked."""
     import csv
     import json
@@ -429,7 +543,8 @@ def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progr
                 f"(differs in: {', '.join(diff) or 'grid'}); resume without changing them")
     else:
         if (out / "checkpoints").exists() and any((out / "checkpoints").iterdir()):
-            raise InputError(f"--out: {out} already holds a run; use --resume or a new directory")
+            raise InputError(f"--out: got {str(out)!r}, allowed a new directory or --resume "
+                             "(it already holds a run)")
         if writer:
             ckpt.write_run_json(out, record)
 
@@ -475,6 +590,9 @@ def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progr
         wall_before = 0.0
         last_stats = None
 
+    if tracker is not None and writer:
+        tracker.start(record, resume_env_steps=min(first_chunk * bud.chunk_iters,
+                                                   bud.total_iters) * n_env if resume else None)
     bar = None
     if progress and writer:
         from tqdm import tqdm
@@ -484,6 +602,8 @@ def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progr
                    unit="step", desc=f"train x{B}", dynamic_ncols=True)
     eval_every = settings["eval_every"]
     final_stats = last_stats if first_chunk >= bud.n_chunks else None
+    if first_chunk > 0:  # resumed: the checkpoint a SIGTERM's grace period would keep
+        stop["saved_env_steps"] = min(first_chunk * bud.chunk_iters, bud.total_iters) * n_env
     chunks_done = 0
     interrupted = None
     for c in range(first_chunk, bud.n_chunks):
@@ -506,6 +626,7 @@ def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progr
         metric_rows += len(rows)
         env_steps = (start_iter + iters) * n_env
         is_last = c == bud.n_chunks - 1
+        erows = []
         if is_last or (env_steps // eval_every) > ((start_iter * n_env) // eval_every):
             ev = to_host(progs.evaluate(policy_params(state, settings), hp, ekeys, ep_len), B)
             erows, last_stats = _eval_rows(ev, runs, env_steps, is_last)
@@ -522,6 +643,9 @@ def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progr
         if where.sharded:
             meta["padded_runs"] = where.padded
         ckpt.save(out, c, state, meta)
+        stop["saved_env_steps"] = env_steps  # what a SIGTERM's grace period keeps
+        if tracker is not None and writer:
+            tracker.log_chunk(env_steps, rows, erows, chunk_out)
         chunks_done += 1
         done = np.asarray(chunk_out.done)
         n_ep = max(int(done.sum()), 1)
@@ -539,21 +663,22 @@ def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progr
         if on_chunk is not None:
             on_chunk({"env_steps": iters * n_env * B, "success": success, "eval": mean_eval})
         if _agree(stop["stop"]) and not is_last:
-            interrupted = (f"interrupted: stopped after chunk {c + 1} of {bud.n_chunks} "
+            interrupted = (f"interrupted ({stop.get('signal') or 'stop'}): stopped after chunk "
+                           f"{c + 1} of {bud.n_chunks} "
                            f"(env step {env_steps} of {bud.env_steps}), checkpoint saved; "
                            f"continue with: lapjax train --resume --out {out}")
             break
     if bar is not None:
         bar.close()
     if interrupted:
-        raise Interrupted(interrupted)
+        raise Interrupted(interrupted, 143 if stop.get("signal") == "SIGTERM" else 130)
     if final_stats is None:  # stopped early (max_chunks): no summary yet
         return {}
     wall = wall_before + (time.time() - t_start)
     counters = to_host((state.env_steps, state.updates), B)
     summary = _summary(runs, final_stats, counters, wall)
     if writer:
-        (out / "summary.json").write_text(json.dumps(summary, indent=1))
+        (out / "summary.json").write_text(jsonout.dumps(summary, indent=1))
         if plot:
             from lapjax.curves import plot_run
 

@@ -52,6 +52,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from lapjax import jsonout
 from lapjax import presets
 from lapjax.errors import InputError
 
@@ -95,10 +96,11 @@ def spec_from_dict(d: dict) -> SweepSpec:
         raise InputError(f"sweep: got {type(d).__name__}, allowed a table of {', '.join(TOP_KEYS)}")
     for k in d:
         if k not in TOP_KEYS:
-            raise InputError(f"{k}: unknown key in a sweep file, allowed preset, seeds, [set], "
-                             "[grid], [static]")
+            raise InputError(f"{k}: got an unknown key in a sweep file, allowed preset, seeds, "
+                             "[set], [grid], [static]")
     if "preset" not in d:
-        raise InputError(f"preset: missing, allowed {', '.join(sorted(presets.PRESETS))}")
+        raise InputError(f"preset: got no value, allowed {', '.join(sorted(presets.PRESETS))} "
+                         "(the key is required)")
     name = d["preset"]
     if not isinstance(name, str) or name not in presets.PRESETS:
         raise InputError(f"preset: got {name!r}, allowed {', '.join(sorted(presets.PRESETS))}")
@@ -130,8 +132,8 @@ def spec_from_dict(d: dict) -> SweepSpec:
             raise InputError(f"[grid] {k}: got a static key, allowed numeric hyperparameters "
                              "or env.<field> (one vmapped axis); static choices go in [static]")
         if k not in known and not k.startswith("env."):
-            raise InputError(f"[grid] {k}: unknown key, allowed {', '.join(sorted(presets.NUMERIC))}"
-                             " or env.<EnvParams field>")
+            raise InputError(f"[grid] {k}: got an unknown key, allowed "
+                             f"{', '.join(sorted(presets.NUMERIC))} or env.<EnvParams field>")
         if not isinstance(v, list) or not v or not all(_is_number(x) for x in v):
             raise InputError(f"[grid] {k}: got {v!r}, allowed a non-empty list of numbers")
         grid[k] = [float(x) for x in v]
@@ -143,7 +145,7 @@ def spec_from_dict(d: dict) -> SweepSpec:
         if k == "seeds":
             raise InputError("[static] seeds: got it in [static], allowed the top-level seeds")
         if k not in known:
-            raise InputError(f"[static] {k}: unknown key, allowed "
+            raise InputError(f"[static] {k}: got an unknown key, allowed "
                              f"{', '.join(sorted(presets.STATIC - {'seeds'}))}")
         if not isinstance(v, list) or not v:
             raise InputError(f"[static] {k}: got {v!r}, allowed a non-empty list of choices")
@@ -164,11 +166,14 @@ def load(path) -> SweepSpec:
     try:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:
-        raise InputError(f"FILE: no such file {str(path)!r}") from None
+        raise InputError(f"FILE: got {str(path)!r}, allowed an existing TOML file (no such "
+                         "file)") from None
     except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"FILE: got {str(path)!r}, cannot be read ({e})") from None
+        raise InputError(f"FILE: got {str(path)!r}, allowed a readable UTF-8 TOML file "
+                         f"({e})") from None
     except tomllib.TOMLDecodeError as e:
-        raise InputError(f"FILE: {path} is not valid TOML: {e}") from None
+        raise InputError(f"FILE: got {str(path)!r}, allowed a TOML file (not valid TOML: "
+                         f"{e})") from None
     return spec_from_dict(data)
 
 
@@ -301,16 +306,18 @@ def _check_record(out: Path, record: dict) -> None:
     try:
         saved = json.loads(p.read_text())
     except json.JSONDecodeError as e:
-        raise InputError(f"--out: {p} is corrupt ({e}); use a new --out") from None
+        raise InputError(f"--out: got {str(out)!r}, allowed a sweep directory with a readable "
+                         f"sweep.json ({p} is corrupt: {e}; use a new --out)") from None
     if saved != record:
         a, b = saved.get("spec", {}), record["spec"]
         diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k)) or ["format"]
-        raise InputError(f"--out: {out} holds another sweep (differs in: {', '.join(diff)}); "
-                         "rerun the same sweep file to resume it, or use a new --out")
+        raise InputError(f"--out: got {str(out)!r}, allowed a new directory or one holding "
+                         f"this sweep (it holds another sweep, differs in: {', '.join(diff)}; "
+                         "rerun the same sweep file to resume it, or use a new --out)")
 
 
 def run_sweep(spec: SweepSpec, out_dir, *, progress: bool = True, mesh=None,
-              max_chunks: int | None = None) -> dict:
+              max_chunks: int | None = None, log=None) -> dict:
     """Train every group of ``spec`` into ``out_dir`` (resuming whatever is there) and
     write results.csv / metrics.csv; returns a summary: ``n_groups``, ``n_runs`` (per
     group), ``done`` (all groups finished), and per group its ``name``, ``static`` choice,
@@ -320,12 +327,16 @@ def run_sweep(spec: SweepSpec, out_dir, *, progress: bool = True, mesh=None,
     this with the same arguments; process 0 writes the sweep's files.  ``mesh`` (default
     every device) is passed to :func:`lapjax.driver.run_training`; ``max_chunks`` stops
     after that many chunks in this call, over all groups (tests: a killed sweep).
+    ``log``: ``--log`` backend names (:mod:`lapjax.tracking`): every run of every group
+    trained in this call is tracked, TensorBoard under ``DIR/tb/gNNN/``, one W&B run per
+    lapjax run grouped by sweep and group.
     """
     import jax
 
-    from lapjax import driver, runlock
+    from lapjax import driver, runlock, tracking
     from lapjax.program import budget
 
+    log = tracking.check(log)  # a missing package: refused before anything runs
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out: got {str(out)!r}, allowed a directory (it is a file)")
@@ -347,7 +358,7 @@ def run_sweep(spec: SweepSpec, out_dir, *, progress: bool = True, mesh=None,
         done = [_group_done(out / "groups" / group_name(i)) for i in range(len(settings))]
         if writer:
             tmp = out / "sweep.json.tmp"  # atomic: other processes may be reading it
-            tmp.write_text(json.dumps(record, indent=1, sort_keys=True))
+            tmp.write_text(jsonout.dumps(record, indent=1, sort_keys=True))
             tmp.replace(out / "sweep.json")
             _write_header(out / "results.csv", results_header(spec))
             _write_header(out / "metrics.csv", ["group"] + _metric_fields())
@@ -384,17 +395,18 @@ def run_sweep(spec: SweepSpec, out_dir, *, progress: bool = True, mesh=None,
                 if left is not None and left <= 0:
                     finished = False
                     break
+                tracker = tracking.make(log, gdir, root=out, prefix=name) if writer else None
                 try:
                     summary = driver.run_training(s, spec.grid, gdir, resume=how == 1,
                                                   progress=False, max_chunks=left, mesh=mesh,
-                                                  on_chunk=on_chunk)
-                except driver.Interrupted:
+                                                  on_chunk=on_chunk, tracker=tracker)
+                except driver.Interrupted as e:
                     if bar is not None:
                         bar.close()
                     raise driver.Interrupted(
                         f"interrupted in group {name} after its last checkpoint; rerun the "
                         f"same lapjax sweep command (--out {out}) to continue: finished "
-                        "groups are skipped") from None
+                        "groups are skipped", e.exit_code) from None
                 if not summary:
                     finished = False
                     break
@@ -405,7 +417,8 @@ def run_sweep(spec: SweepSpec, out_dir, *, progress: bool = True, mesh=None,
             else:
                 with open(gdir / "summary.json") as fh:
                     summary = json.load(fh)
-            entry["success_rate"] = summary["mean"].get("success_rate", math.nan)
+            rate = summary["mean"].get("success_rate")  # null in the file: undefined
+            entry["success_rate"] = math.nan if rate is None else rate
             per.append(entry)
         if bar is not None:
             bar.close()

@@ -34,9 +34,25 @@ def _train_parser() -> argparse.ArgumentParser:
                    help="JAX distributed coordinator (process 0's host and a free port)")
     p.add_argument("--num-processes", type=int, default=None, metavar="N")
     p.add_argument("--process-id", type=int, default=None, metavar="I")
+    p.add_argument("--log", action="append", default=[], choices=("tensorboard", "wandb"),
+                   metavar="BACKEND", help="experiment tracking, repeatable: tensorboard "
+                   "(DIR/tb/gNNN/) | wandb (one W&B run per run; lapjax.tracking)")
+    _add_precision(p)
+    return p
+
+
+def _add_precision(p: argparse.ArgumentParser) -> None:
+    """``--matmul-precision`` after ``sweep FILE`` or ``sweep report DIR`` (their flags are
+    parsed here, not by the top-level parser that takes it before the command name)."""
     p.add_argument("--matmul-precision", default=None, choices=("default", "high", "highest"),
                    help="as lapjax --matmul-precision")
-    return p
+
+
+def _apply_precision(value: str | None) -> None:
+    if value is not None:
+        import jax
+
+        jax.config.update("jax_default_matmul_precision", value)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -47,43 +63,47 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
 
 
-def _report(rest: list[str]) -> int:
+def _report_parser() -> argparse.ArgumentParser:
     from lapjax import sweep_report
 
     p = _Parser(prog="lapjax sweep report")
     sweep_report.add_arguments(p)
-    if any(a in ("-h", "--help") for a in rest):
-        p.print_help()
-        return 0
-    return sweep_report.run(p.parse_args(rest))
+    _add_precision(p)
+    return p
+
+
+def rest_parser(args: argparse.Namespace) -> argparse.ArgumentParser:
+    """The parser of what follows ``sweep FILE`` (a sweep's flags) or ``sweep report``."""
+    return _report_parser() if args.file == "report" else _train_parser()
 
 
 def run(args) -> int:
-    if args.file == "report":
-        return _report(args.rest)
-    p = _train_parser()
+    p = rest_parser(args)
     if any(a in ("-h", "--help") for a in args.rest):
         p.print_help()
         return 0
     opts = p.parse_args(args.rest)
+    if args.file == "report":
+        from lapjax import sweep_report
+
+        _apply_precision(opts.matmul_precision)
+        return sweep_report.run(opts)
     from pathlib import Path
 
-    from lapjax import driver
+    from lapjax import driver, tracking
 
     if Path(opts.out).exists() and not Path(opts.out).is_dir():
         raise InputError(f"--out: got {opts.out!r}, allowed a sweep directory (it is a file)")
+    tracking.check(opts.log)  # a missing package: exit 2 before anything runs
 
     # before anything touches a device (the sweep file's validation may)
     driver.distributed_init(opts.coordinator, opts.num_processes, opts.process_id)
-    if opts.matmul_precision is not None:
-        import jax
-
-        jax.config.update("jax_default_matmul_precision", opts.matmul_precision)
+    _apply_precision(opts.matmul_precision)
     from lapjax import sweep
 
     spec = sweep.load(args.file)
     try:
-        summary = sweep.run_sweep(spec, opts.out, progress=not opts.no_progress)
+        summary = sweep.run_sweep(spec, opts.out, progress=not opts.no_progress, log=opts.log)
     except driver.NonFiniteLoss as e:
         print(f"lapjax sweep: error: {e}", file=sys.stderr)
         return 1

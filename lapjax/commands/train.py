@@ -15,18 +15,32 @@ import sys
 
 from lapjax.errors import InputError
 
+# the names lapjax.descriptors.names() / lapjax.rewards.names() return, spelled out so that
+# --help does not import JAX (tests/test_readme.py checks that the lists agree)
+DESCRIPTORS = ("fine", "joints", "margin", "paper20")
+REWARDS = ("log", "paper", "potential", "sparse", "tutorial")
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--preset", default=None, help="paper | fast (default fast)")
+    from lapjax.presets import PRESETS
+
+    p.add_argument("--preset", default=None,
+                   help=f"{' | '.join(sorted(PRESETS))} (default fast; lapjax/presets.py)")
     p.add_argument("--seeds", type=int, default=None, help="number of seeds (vmapped)")
-    p.add_argument("--descriptor", default=None, help="state descriptor: paper20 | joints")
-    p.add_argument("--reward", default=None, help="reward name (lapjax.rewards)")
+    p.add_argument("--descriptor", default=None,
+                   help=f"state descriptor: {' | '.join(DESCRIPTORS)} (lapjax.descriptors)")
+    p.add_argument("--reward", default=None,
+                   help=f"reward: {' | '.join(REWARDS)} (lapjax.rewards)")
     p.add_argument("--total-steps", type=int, default=None, help="env steps per seed")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override any preset key (repeatable), e.g. --set actor_lr=3e-4")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--out", required=True, help="run directory")
+    p.add_argument("--log", action="append", default=[], choices=("tensorboard", "wandb"),
+                   metavar="BACKEND", help="experiment tracking, repeatable: tensorboard "
+                   "(event files in DIR/tb/) | wandb (lapjax.tracking; pip install "
+                   "'lapjax[track]')")
 
 
 def resolve(args) -> tuple[dict, dict]:
@@ -66,9 +80,12 @@ def run(args) -> int:
         settings["hidden"] = tuple(settings["hidden"])
     else:
         settings, grid = resolve(args)
+    from lapjax import tracking
+
+    tracker = tracking.make(getattr(args, "log", None), args.out)  # missing package: exit 2
     try:
         summary = training.run_training(settings, grid, args.out, resume=args.resume,
-                                        progress=not args.no_progress)
+                                        progress=not args.no_progress, tracker=tracker)
     except training.NonFiniteLoss as e:
         print(f"lapjax train: error: {e}", file=sys.stderr)
         return 1

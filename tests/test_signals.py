@@ -1,0 +1,89 @@
+"""Ctrl-C and SIGTERM in ``lapjax train`` (a fresh process each): the first signal lets the
+chunk in flight finish and be checkpointed, the process says how to resume and exits 130
+(SIGINT) or 143 (SIGTERM); after a SIGTERM whose chunk does not finish within the grace
+period, the process keeps the last checkpoint, says so and exits 143.  Either way
+``--resume`` ends with the bytes of an uninterrupted run."""
+
+import json
+import os
+import signal
+import subprocess
+import time
+
+import pytest
+
+from lapjax import checkpoint, training
+from test_checkpoint import _cli_args, _finished_steps, _settings, _strip
+
+# every test here trains the same setting (one compiled program in this process)
+SETTINGS = dict(total_steps=160 * 24, eval_every=160 * 8)
+
+
+def _env(**extra):
+    return {**os.environ, **extra}
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    settings = _settings(**SETTINGS)
+    full = tmp_path_factory.mktemp("full")
+    return settings, full, training.run_training(settings, {}, full, progress=False, plot=False)
+
+
+def _signal_after_first_checkpoint(argv, out, signum, env, delay=0.0):
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env)
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        if _finished_steps(out):
+            time.sleep(delay)
+            proc.send_signal(signum)
+            break
+        time.sleep(0.005)
+    _, err = proc.communicate(timeout=120)
+    return proc.returncode, err
+
+
+def _resume_equals(settings, out, full, summary, env):
+    resumed = subprocess.run(_cli_args(settings, out, "--resume"),
+                             capture_output=True, text=True, timeout=600, env=env)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    for name in ("metrics.csv", "eval.csv"):
+        assert (out / name).read_bytes() == (full / name).read_bytes()
+    assert _strip(json.loads((out / "summary.json").read_text())) == _strip(summary)
+
+
+@pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)],
+                         ids=["SIGINT", "SIGTERM"])
+def test_signal_stops_at_a_chunk_boundary_then_resume_is_bitwise(signum, code, tmp_path,
+                                                                  uninterrupted):
+    settings, full, summary = uninterrupted
+    out = tmp_path / "stopped"
+    rc, err = _signal_after_first_checkpoint(_cli_args(settings, out), out, signum, _env())
+    assert rc == code, err[-2000:]
+    last = err.strip().splitlines()[-1]
+    assert "Traceback" not in err and f"lapjax train --resume --out {out}" in last, err[-2000:]
+    assert f"interrupted ({signal.Signals(signum).name})" in last, last
+    stopped_at = checkpoint.latest_step(out)
+    assert stopped_at is not None and stopped_at < 23
+    _resume_equals(settings, out, full, summary, _env())
+
+
+def test_sigterm_past_its_grace_keeps_the_last_checkpoint(tmp_path, uninterrupted):
+    """A grace period of 0 s: the process does not wait for the chunk in flight (or the
+    checkpoint being written) but exits 143 at once, naming the checkpoint it keeps; the
+    resume loses nothing that checkpoint holds."""
+    import re
+
+    settings, full, summary = uninterrupted
+    out = tmp_path / "stopped"
+    rc, err = _signal_after_first_checkpoint(_cli_args(settings, out), out, signal.SIGTERM,
+                                             _env(LAPJAX_TERM_GRACE_S="0"),
+                                             delay=0.1)  # past the save call's return
+    assert rc == 143, err[-2000:]
+    assert "Traceback" not in err
+    kept = re.search(r"did not finish within 0 s .*the last checkpoint \(env step (\d+) per run\)",
+                     err)
+    assert kept, err[-2000:]
+    assert int(kept.group(1)) % 160 == 0 and 160 <= int(kept.group(1)) < 160 * 24
+    _resume_equals(settings, out, full, summary, _env())
