@@ -320,8 +320,14 @@ class TensorBoardTracker(_PerRun):
         self.writers: list = []
 
     def _open(self, resume_env_steps):
+        import logging
+
         from tensorboardX import SummaryWriter
         from tensorboardX.summary import hparams as hparams_summary
+
+        # an undefined statistic (no lesion reached: NaN median) is logged as NaN, which
+        # TensorBoard draws as a gap; tensorboardX would warn on stderr for every one
+        logging.getLogger("tensorboardX.x2num").setLevel(logging.ERROR)
 
         for run in self.runs:
             logdir = self.where.tb_dir / run_label(run)
