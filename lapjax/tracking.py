@@ -55,6 +55,7 @@ resume_env_steps)``, ``log_chunk(env_steps, metric_rows, eval_rows, chunk_out)``
 
 from __future__ import annotations
 
+import abc
 import json
 import math
 import os
@@ -275,7 +276,7 @@ def chunk_points(settings: dict, n_runs: int, env_steps: int, metric_rows, eval_
             for pts in points]
 
 
-class _PerRun(Tracker):
+class _PerRun(Tracker, abc.ABC):
     """A backend that writes each run's points on its own (TensorBoard, W&B)."""
 
     def __init__(self, where: _Where):
@@ -300,11 +301,13 @@ class _PerRun(Tracker):
                 self._write(r, step, scalars)
         self._flush()
 
+    @abc.abstractmethod
     def _open(self, resume_env_steps):
-        raise NotImplementedError
+        """Open one series per run (``resume_env_steps``: where a resume continues)."""
 
+    @abc.abstractmethod
     def _write(self, r: int, step: int, scalars: dict) -> None:
-        raise NotImplementedError
+        """Log run ``r``'s ``scalars`` at env step ``step``."""
 
     def _flush(self) -> None:
         pass
@@ -461,52 +464,16 @@ class WandbTracker(_PerRun):
 
 # =========================================================================== reading back
 
-def read_scalars(logdir) -> dict[str, dict[str, list[tuple[int, float]]]]:
-    """Every scalar of a TensorBoard log directory, ``{run: {tag: [(step, value), ...]}}``
-    (``run`` the event files' directory relative to ``logdir``, ``"."`` for its own), in
-    file and write order, with TensorBoard's purge rule applied (a ``SessionLog.START`` at
-    step ``s`` discards the run's earlier events at steps ``>= s``).  Reads the TFRecord
-    files with tensorboardX's protobufs (no TensorBoard or TensorFlow needed)."""
-    import struct
-
-    from tensorboardX.proto.event_pb2 import Event, SessionLog
-
-    root = Path(logdir)
-    out: dict[str, dict[str, list[tuple[int, float]]]] = {}
-    files = sorted(root.rglob("events.out.tfevents.*"))
-    for f in files:
-        run = str(f.parent.relative_to(root)) if f.parent != root else "."
-        tags = out.setdefault(run, {})
-        data = f.read_bytes()
-        pos = 0
-        while pos + 12 <= len(data):
-            (n,) = struct.unpack("<Q", data[pos:pos + 8])
-            ev = Event()
-            ev.ParseFromString(data[pos + 12:pos + 12 + n])
-            pos += 12 + n + 4
-            if ev.HasField("session_log") and ev.session_log.status == SessionLog.START:
-                for k in tags:
-                    tags[k] = [(s, v) for s, v in tags[k] if s < ev.step]
-            for v in ev.summary.value:
-                if v.HasField("simple_value"):
-                    val = v.simple_value
-                elif v.HasField("tensor") and v.tensor.float_val:
-                    val = v.tensor.float_val[0]
-                else:
-                    continue
-                tags.setdefault(v.tag, []).append((int(ev.step), float(val)))
-    return out
-
-
-def read_hparams(logdir) -> dict[str, dict]:
-    """``{run: {name: value}}`` of the hparams session-start summaries under ``logdir``."""
+def _events(logdir):
+    """``(run, Event)`` of every event file under ``logdir``, in file and write order
+    (``run`` the file's directory relative to ``logdir``, ``"."`` for its own).  Reads
+    the TFRecord framing (length, length CRC, payload, payload CRC) with tensorboardX's
+    protobufs: no TensorBoard or TensorFlow needed."""
     import struct
 
     from tensorboardX.proto.event_pb2 import Event
-    from tensorboardX.proto.plugin_hparams_pb2 import HParamsPluginData
 
     root = Path(logdir)
-    out: dict[str, dict] = {}
     for f in sorted(root.rglob("events.out.tfevents.*")):
         run = str(f.parent.relative_to(root)) if f.parent != root else "."
         data = f.read_bytes()
@@ -516,14 +483,46 @@ def read_hparams(logdir) -> dict[str, dict]:
             ev = Event()
             ev.ParseFromString(data[pos + 12:pos + 12 + n])
             pos += 12 + n + 4
-            for v in ev.summary.value:
-                if v.tag != "_hparams_/session_start_info":
-                    continue
-                pd = HParamsPluginData()
-                pd.ParseFromString(v.metadata.plugin_data.content)
-                hp = {}
-                for k, val in pd.session_start_info.hparams.items():
-                    kind = val.WhichOneof("kind")
-                    hp[k] = getattr(val, kind) if kind else None
-                out[run] = hp
+            yield run, ev
+
+
+def read_scalars(logdir) -> dict[str, dict[str, list[tuple[int, float]]]]:
+    """Every scalar of a TensorBoard log directory, ``{run: {tag: [(step, value), ...]}}``
+    in file and write order, with TensorBoard's purge rule applied (a ``SessionLog.START``
+    at step ``s`` discards the run's earlier events at steps ``>= s``)."""
+    from tensorboardX.proto.event_pb2 import SessionLog
+
+    out: dict[str, dict[str, list[tuple[int, float]]]] = {}
+    for run, ev in _events(logdir):
+        tags = out.setdefault(run, {})
+        if ev.HasField("session_log") and ev.session_log.status == SessionLog.START:
+            for k in tags:
+                tags[k] = [(s, v) for s, v in tags[k] if s < ev.step]
+        for v in ev.summary.value:
+            if v.HasField("simple_value"):
+                val = v.simple_value
+            elif v.HasField("tensor") and v.tensor.float_val:
+                val = v.tensor.float_val[0]
+            else:
+                continue
+            tags.setdefault(v.tag, []).append((int(ev.step), float(val)))
+    return out
+
+
+def read_hparams(logdir) -> dict[str, dict]:
+    """``{run: {name: value}}`` of the hparams session-start summaries under ``logdir``."""
+    from tensorboardX.proto.plugin_hparams_pb2 import HParamsPluginData
+
+    out: dict[str, dict] = {}
+    for run, ev in _events(logdir):
+        for v in ev.summary.value:
+            if v.tag != "_hparams_/session_start_info":
+                continue
+            pd = HParamsPluginData()
+            pd.ParseFromString(v.metadata.plugin_data.content)
+            hp = {}
+            for k, val in pd.session_start_info.hparams.items():
+                kind = val.WhichOneof("kind")
+                hp[k] = getattr(val, kind) if kind else None
+            out[run] = hp
     return out
