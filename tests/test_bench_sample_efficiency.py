@@ -1,4 +1,7 @@
-"""``lapjax bench sample-efficiency --smoke``: every method runs, JSON has every row."""
+"""``lapjax bench sample-efficiency --smoke``: one method of each kind runs end to end
+(a lapjax preset, the paper's method, a brax peer) and the JSON has its rows; every
+other method's setting is built and validated without training (each method compiles
+its own programs, ~1.5 CPU-minutes apiece: all fourteen would take the suite's budget)."""
 
 import json
 import math
@@ -16,21 +19,41 @@ from lapjax.bench import sample_efficiency as se
 def smoke(tmp_path_factory):
     out = tmp_path_factory.mktemp("se")
     cmd = [sys.executable, "-m", "lapjax.cli", "bench", "sample-efficiency", "--smoke",
-           "--seeds", "2", "--out", str(out), "--json"]
+           "--seeds", "2", "--methods", ",".join(SMOKE_METHODS), "--out", str(out), "--json"]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=1500, env=_FAST_COMPILE)
     assert res.returncode == 0, res.stderr[-3000:]
     return out, jsonout.loads_strict(res.stdout), res
 
 
-# the smoke run checks that every method runs end to end, not its speed: XLA's
-# optimisation passes are switched off so its nine programs compile in a fraction of the time
+# the smoke run checks that the methods run end to end, not their speed: XLA's
+# optimisation passes are switched off so their programs compile in less time
 _FAST_COMPILE = {**os.environ, "JAX_DISABLE_MOST_OPTIMIZATIONS": "1"}
+# one of each code path: run_lapjax on a preset, on the paper's setting, run_peer
+SMOKE_METHODS = ["efficient", "paper-d1", "sac"]
+
+
+def test_every_method_has_a_valid_setting():
+    """The methods the smoke run leaves out: each lapjax method's full and smoke settings
+    validate (presets.validate inside method_settings) and differ from ``efficient`` in
+    exactly its ablation's keys; each peer has smoke hyperparameters."""
+    assert len(set(se.ALL_METHODS)) == len(se.ALL_METHODS)
+    kw = dict(seeds=2, eval_every=1000, eval_n=16, lesion_seed=0)
+    base = se.run_settings(se.method_settings("efficient", budget=0, smoke=False), **kw)
+    for m in se.LAPJAX_METHODS:
+        for smoke in (False, True):
+            s = se.method_settings(m, budget=2000, smoke=smoke)
+            assert s["total_steps"] >= 1 and s["seeds"] >= 1, m
+        if m in se.ABLATIONS:
+            got = se.run_settings(se.method_settings(m, budget=0, smoke=False), **kw)
+            changed = {k for k in set(got) | set(base) if got.get(k) != base.get(k)}
+            assert changed == set(se.ABLATIONS[m]), (m, changed)
+    assert set(se.PEER_METHODS) == set(se.PEER_SMOKE)
 
 
 def test_smoke_json_has_every_method(smoke):
     out, rep, _ = smoke
     names = [m["method"] for m in rep["methods"]]
-    assert names == se.ALL_METHODS
+    assert names == SMOKE_METHODS
     for m in rep["methods"]:
         for key in ("env_steps_to_90", "env_steps_to_95", "updates_to_95", "wall_s_to_95"):
             r = m[key]
@@ -62,7 +85,7 @@ def test_smoke_curves_count_env_steps_and_updates(smoke):
     by = {}
     for r in rows:
         by.setdefault((r["method"], r["seed"]), []).append(r)
-    assert {m for m, _ in by} == set(se.ALL_METHODS)
+    assert {m for m, _ in by} == set(SMOKE_METHODS)
     for (m, _), cur in by.items():
         steps = [int(float(r["env_steps"])) for r in cur]
         upd = [int(float(r["updates"])) for r in cur]

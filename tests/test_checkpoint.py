@@ -148,43 +148,6 @@ def _finished_steps(out) -> list[int]:
     return sorted(int(p.name) for p in d.iterdir() if p.name.isdigit()) if d.is_dir() else []
 
 
-def test_sigkilled_process_resumes_bitwise(tmp_path):
-    """The issue's check as a user meets it: ``lapjax train`` is SIGKILLed in its own
-    process after some chunk's checkpoint (possibly in the middle of writing the next
-    one), ``lapjax train --resume`` in a fresh process finishes it, and metrics.csv,
-    eval.csv and the summary equal an uninterrupted in-process run bitwise."""
-    import signal
-    import subprocess
-    import time
-
-    settings = _settings(total_steps=160 * 24, eval_every=160 * 8)
-    full = tmp_path / "full"
-    summary = training.run_training(settings, {}, full, progress=False, plot=False)
-
-    out = tmp_path / "killed"
-    proc = subprocess.Popen(_cli_args(settings, out), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 300
-    while time.time() < deadline and proc.poll() is None:
-        steps = _finished_steps(out)
-        if steps and steps[-1] >= 2:
-            proc.send_signal(signal.SIGKILL)
-            break
-        time.sleep(0.005)
-    proc.wait(timeout=60)
-    assert proc.returncode == -signal.SIGKILL, proc.stderr.read()[-2000:]
-    killed_at = checkpoint.latest_step(out)
-    assert killed_at is not None and killed_at < 23  # it really stopped part-way
-
-    resumed = subprocess.run(_cli_args(settings, out, "--resume"),
-                             capture_output=True, text=True, timeout=600)
-    assert resumed.returncode == 0, resumed.stderr[-2000:]
-    assert (out / "metrics.csv").read_bytes() == (full / "metrics.csv").read_bytes()
-    assert (out / "eval.csv").read_bytes() == (full / "eval.csv").read_bytes()
-    got = json.loads((out / "summary.json").read_text())
-    assert _strip(got) == _strip(summary)
-
-
 def test_lr_schedule_spans_the_whole_budget_not_one_chunk(tmp_path):
     """The compiled chunk is cached without the budget (program_for); the schedule's
     horizon is data, so after chunk 1 of 3 the lr is part-way down the cosine, not final."""

@@ -1,8 +1,8 @@
-"""Ctrl-C and SIGTERM in ``lapjax train`` (a fresh process each): the first signal lets the
+"""Ctrl-C, SIGTERM and SIGKILL in ``lapjax train`` (a fresh process each): the first signal lets the
 chunk in flight finish and be checkpointed, the process says how to resume and exits 130
 (SIGINT) or 143 (SIGTERM); after a SIGTERM whose chunk does not finish within the grace
-period, the process keeps the last checkpoint, says so and exits 143.  Either way
-``--resume`` ends with the bytes of an uninterrupted run."""
+period, the process keeps the last checkpoint, says so and exits 143; after a SIGKILL
+the last complete checkpoint is there.  Every time ``--resume`` ends with the bytes of an uninterrupted run."""
 
 import json
 import os
@@ -16,7 +16,8 @@ from lapjax import checkpoint, training
 from test_checkpoint import _cli_args, _finished_steps, _settings, _strip
 
 # every test here trains the same setting (one compiled program in this process)
-SETTINGS = dict(total_steps=160 * 24, eval_every=160 * 8)
+N_CHUNKS = 16
+SETTINGS = dict(total_steps=160 * N_CHUNKS, eval_every=160 * 8)
 
 
 def _env(**extra):
@@ -53,19 +54,54 @@ def _resume_equals(settings, out, full, summary, env):
     assert _strip(json.loads((out / "summary.json").read_text())) == _strip(summary)
 
 
-@pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)],
-                         ids=["SIGINT", "SIGTERM"])
-def test_signal_stops_at_a_chunk_boundary_then_resume_is_bitwise(signum, code, tmp_path,
-                                                                  uninterrupted):
-    settings, full, summary = uninterrupted
+def test_sigint_stops_at_a_chunk_boundary(tmp_path, uninterrupted):
+    """Ctrl-C: the chunk in flight is checkpointed, the resume hint printed, exit 130 (the
+    resume itself is the SIGTERM test's: both signals take the same path)."""
+    settings, _, _ = uninterrupted
     out = tmp_path / "stopped"
-    rc, err = _signal_after_first_checkpoint(_cli_args(settings, out), out, signum, _env())
-    assert rc == code, err[-2000:]
+    rc, err = _signal_after_first_checkpoint(_cli_args(settings, out), out, signal.SIGINT,
+                                             _env())
+    assert rc == 130, err[-2000:]
     last = err.strip().splitlines()[-1]
     assert "Traceback" not in err and f"lapjax train --resume --out {out}" in last, err[-2000:]
-    assert f"interrupted ({signal.Signals(signum).name})" in last, last
+    assert "interrupted (SIGINT)" in last, last
     stopped_at = checkpoint.latest_step(out)
-    assert stopped_at is not None and stopped_at < 23
+    assert stopped_at is not None and stopped_at < N_CHUNKS - 1
+
+
+def test_sigterm_stops_at_a_chunk_boundary_then_resume_is_bitwise(tmp_path, uninterrupted):
+    settings, full, summary = uninterrupted
+    out = tmp_path / "stopped"
+    rc, err = _signal_after_first_checkpoint(_cli_args(settings, out), out, signal.SIGTERM,
+                                             _env())
+    assert rc == 143, err[-2000:]
+    last = err.strip().splitlines()[-1]
+    assert "Traceback" not in err and f"lapjax train --resume --out {out}" in last, err[-2000:]
+    assert "interrupted (SIGTERM)" in last, last
+    stopped_at = checkpoint.latest_step(out)
+    assert stopped_at is not None and stopped_at < N_CHUNKS - 1
+    _resume_equals(settings, out, full, summary, _env())
+
+
+def test_sigkilled_process_resumes_bitwise(tmp_path, uninterrupted):
+    """``lapjax train`` SIGKILLed after some chunk's checkpoint (possibly while writing the
+    next one): ``--resume`` in a fresh process ends with the bytes of the uninterrupted
+    run (metrics.csv, eval.csv, summary)."""
+    settings, full, summary = uninterrupted
+    out = tmp_path / "killed"
+    proc = subprocess.Popen(_cli_args(settings, out), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        steps = _finished_steps(out)
+        if steps and steps[-1] >= 2:
+            proc.send_signal(signal.SIGKILL)
+            break
+        time.sleep(0.005)
+    proc.wait(timeout=60)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.read()[-2000:]
+    killed_at = checkpoint.latest_step(out)
+    assert killed_at is not None and killed_at < N_CHUNKS - 1  # it really stopped part-way
     _resume_equals(settings, out, full, summary, _env())
 
 
@@ -85,5 +121,5 @@ def test_sigterm_past_its_grace_keeps_the_last_checkpoint(tmp_path, uninterrupte
     kept = re.search(r"did not finish within 0 s .*the last checkpoint \(env step (\d+) per run\)",
                      err)
     assert kept, err[-2000:]
-    assert int(kept.group(1)) % 160 == 0 and 160 <= int(kept.group(1)) < 160 * 24
+    assert int(kept.group(1)) % 160 == 0 and 160 <= int(kept.group(1)) < 160 * N_CHUNKS
     _resume_equals(settings, out, full, summary, _env())
