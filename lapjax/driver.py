@@ -24,6 +24,7 @@ from lapjax.program import (
     build_hparams,
     chunk_program,
     chunk_trainer,
+    over_runs,
     policy_params,
     program_for,
     run_keys,
@@ -376,13 +377,14 @@ def sharded_program(trainer, mesh) -> ShardedProgram:
     def smap(f, in_specs):
         return jax.shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=R, check_vma=False)
 
-    init = jax.jit(smap(jax.vmap(trainer.init), (R, R)))
-    chunk = jax.jit(smap(jax.vmap(trainer.chunk, in_axes=(0, 0, None)), (R, R, W)),
+    b = trainer.config.run_block  # each device computes its runs in blocks of b (over_runs)
+    init = jax.jit(smap(over_runs(trainer.init, (0, 0), b), (R, R)))
+    chunk = jax.jit(smap(over_runs(trainer.chunk, (0, 0, None), b), (R, R, W)),
                     donate_argnums=(0,))
 
     @functools.partial(jax.jit, static_argnums=(3,))
     def evaluate(actor_vars, hp, lesion_keys, episode_length):
-        ev = jax.vmap(trainer.evaluate, in_axes=(0, 0, None, None))
+        ev = over_runs(trainer.evaluate, (0, 0, None, None), b)
         return smap(lambda a, h, k: ev(a, h, k, episode_length), (R, R, W))(
             actor_vars, hp, lesion_keys)
 

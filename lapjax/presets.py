@@ -188,7 +188,7 @@ STATIC = {
     "init", "td3", "policy_delay", "layer_norm", "action_smoothing", "exploration", "num_envs",
     "batch_size", "buffer_size", "replay", "updates_per_iter", "update_every", "warmup_steps",
     "task_pool", "total_steps", "chunk_steps", "seeds", "seed_offset", "eval_n", "eval_every",
-    "lesion_seed", "eval_actor", "n_step",
+    "lesion_seed", "eval_actor", "n_step", "run_block",
 }
 NUMERIC = {
     "actor_lr", "critic_lr", "tau", "gamma", "critic_l1", "critic_l2", "actor_l2",
@@ -200,7 +200,8 @@ NUMERIC = {
 _INT_MIN1 = {"episode_length", "num_envs", "batch_size", "buffer_size", "updates_per_iter",
              "update_every", "total_steps", "chunk_steps", "seeds", "eval_n", "eval_every",
              "policy_delay", "n_step"}
-_INT_MIN0 = {"action_layer", "warmup_steps", "task_pool", "lesion_seed", "seed_offset"}
+_INT_MIN0 = {"action_layer", "warmup_steps", "task_pool", "lesion_seed", "seed_offset",
+             "run_block"}
 _BOOL = {"batch_norm", "td3", "layer_norm", "action_smoothing"}
 _CHOICES = {"init": ("paper", "lecun"), "exploration": ("eps", "gaussian", "ou"),
             "replay": ("brax", "ring", "her"), "eval_actor": ("online", "target")}
@@ -214,7 +215,7 @@ _POSITIVE_UNIT = {"ou_theta"}
 # keys a setting may leave out, at the value they have then (added after results were
 # recorded without them); canonical() drops them at that value, so a setting compares
 # equal to the same setting recorded before the key existed
-OPTIONAL_DEFAULTS = {"n_step": 1}
+OPTIONAL_DEFAULTS = {"n_step": 1, "run_block": 0}
 
 
 def canonical(s: dict) -> dict:

@@ -103,10 +103,11 @@ class TrainConfig:
     n_chunks: int = 1
     task_pool: int = 0  # >0: reset from a per-chunk pool of this many planned lesions
     n_step: int = 1  # replay "her": n-step returns over the stored episode (her.nstep_transitions)
+    run_block: int = 1  # runs vmapped together; blocks of them in sequence (over_runs)
 
     def __post_init__(self):
         for name in ("num_envs", "batch_size", "buffer_size", "updates_per_iter",
-                     "update_every", "chunk_iters", "n_chunks", "n_step"):
+                     "update_every", "chunk_iters", "n_chunks", "n_step", "run_block"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: got {getattr(self, name)}, allowed >= 1")
         if self.warmup_steps < 0:
@@ -426,7 +427,23 @@ def build_config(settings: dict) -> TrainConfig:
         update_every=settings["update_every"], warmup_steps=settings["warmup_steps"],
         chunk_iters=chunk_iters, n_chunks=n_chunks, task_pool=settings.get("task_pool", 0),
         n_step=settings.get("n_step", TrainConfig.n_step),
+        run_block=run_block(settings),
     )
+
+
+#: ``run_block = 0`` (auto): the block of runs vmapped together on each backend (measured:
+#: docs/results/batch_invariance.md)
+AUTO_RUN_BLOCK = {"cpu": 1}
+AUTO_RUN_BLOCK_ACCELERATOR = 16
+
+
+def run_block(settings: dict) -> int:
+    """The number of runs computed side by side (:func:`over_runs`): the setting's
+    ``run_block``, or with 0 (auto, the default) the backend's :data:`AUTO_RUN_BLOCK`."""
+    b = int(settings.get("run_block", 0))
+    if b > 0:
+        return b
+    return AUTO_RUN_BLOCK.get(jax.default_backend(), AUTO_RUN_BLOCK_ACCELERATOR)
 
 
 _UPDATE_KEYS = ("actor_lr", "critic_lr", "tau", "gamma", "critic_l1", "critic_l2", "actor_l2",
@@ -481,11 +498,48 @@ class Program(NamedTuple):
     evaluate: Any
 
 
+def over_runs(f, in_axes, block: int):
+    """``jax.vmap(f, in_axes)`` over the leading runs axis, computed ``block`` runs at a
+    time: the runs are padded (copies of the last one, dropped from the outputs) to a
+    multiple of ``block``, split into blocks, and ``lax.map`` runs the same vmapped
+    ``block``-wide computation on each block in turn.
+
+    Every run therefore goes through one compiled computation of fixed shape whatever
+    the number of runs beside it (alone, in a sweep, on one device or a share of many):
+    XLA picks its kernels and summation orders from the shapes, so a ``jax.vmap`` over
+    all runs would give a seed other bits in a program of another size.  With
+    ``block = 1`` (the CPU default) a run's position in its block is fixed as well.
+    """
+    vf = jax.vmap(f, in_axes=in_axes)
+    mapped = [i for i, ax in enumerate(in_axes) if ax is not None]
+
+    def g(*args):
+        n = jax.tree.leaves(args[mapped[0]])[0].shape[0]
+        nb = -(-n // block)
+
+        def split(x):
+            if nb * block > n:
+                x = jnp.concatenate([x, jnp.repeat(x[-1:], nb * block - n, axis=0)], axis=0)
+            return x.reshape((nb, block) + x.shape[1:])
+
+        def body(blocks):
+            full = list(args)
+            for i, b in zip(mapped, blocks):
+                full[i] = b
+            return vf(*full)
+
+        ys = jax.lax.map(body, tuple(jax.tree.map(split, args[i]) for i in mapped))
+        return jax.tree.map(lambda y: y.reshape((nb * block,) + y.shape[2:])[:n], ys)
+
+    return g
+
+
 def compile_program(cfg: TrainConfig, env) -> Program:
     tr = make_train(cfg, env)
-    init = jax.jit(jax.vmap(tr.init))
-    chunk = jax.jit(jax.vmap(tr.chunk, in_axes=(0, 0, None)), donate_argnums=(0,))
-    evaluate = jax.jit(jax.vmap(tr.evaluate, in_axes=(0, 0, None, None)), static_argnums=(3,))
+    b = cfg.run_block
+    init = jax.jit(over_runs(tr.init, (0, 0), b))
+    chunk = jax.jit(over_runs(tr.chunk, (0, 0, None), b), donate_argnums=(0,))
+    evaluate = jax.jit(over_runs(tr.evaluate, (0, 0, None, None), b), static_argnums=(3,))
     return Program(tr, init, chunk, evaluate)
 
 
