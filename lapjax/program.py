@@ -431,8 +431,9 @@ def build_config(settings: dict) -> TrainConfig:
     )
 
 
-#: ``run_block = 0`` (auto): the block of runs vmapped together on each backend (measured:
-#: docs/results/batch_invariance.md)
+#: ``run_block = 0`` (auto): the block of runs vmapped together on each backend.  CPU: 1
+#: (bitwise invariance measured, docs/results/batch_invariance.md); accelerators: 16, a
+#: placeholder not yet measured on one
 AUTO_RUN_BLOCK = {"cpu": 1}
 AUTO_RUN_BLOCK_ACCELERATOR = 16
 
