@@ -19,7 +19,7 @@ import argparse
 import importlib
 import sys
 
-from lapjax.errors import InputError
+from lapjax.errors import InputError, LostProcess
 
 # name -> (module under lapjax.commands, one-line help)
 _COMMANDS: dict[str, tuple[str, str]] = {
@@ -95,6 +95,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         apply_matmul_precision(getattr(args, "matmul_precision", None))
         return int(modules[args.command].run(args) or 0)
+    except LostProcess as e:  # before ValueError: JAX's runtime errors may be one
+        print(f"lapjax {args.command}: error: {e}", file=sys.stderr, flush=True)
+        return e.exit_code
     except (InputError, ValueError) as e:
         print(f"lapjax {args.command}: error: {e}", file=sys.stderr)
         return 2

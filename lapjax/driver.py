@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from lapjax import jsonout
-from lapjax.errors import InputError
+from lapjax.errors import InputError, LostProcess
 from lapjax.evaluation import EvalOut, eval_keys, summarize_eval
 from lapjax.program import (
     ChunkOut,
@@ -69,22 +69,45 @@ def episode_rows(out: ChunkOut, runs: list[dict], start_iter: int, num_envs: int
     return rows
 
 
-def check_finite(out: ChunkOut, runs: list[dict], start_iter: int, num_envs: int) -> None:
+def divergences(out: ChunkOut, runs: list[dict], start_iter: int, num_envs: int,
+                known=()) -> dict[int, dict]:
+    """The runs that diverged in a chunk (its ``frozen`` output, or a non-finite loss
+    when there is none), except the run indices in ``known``: ``{run index: {"env_step",
+    "iteration", "loss"}}`` with ``loss`` "critic", "actor" (the first non-finite one) or
+    "parameters" (finite losses but non-finite network weights after the update)."""
     import numpy as np
 
-    loss = np.stack([np.asarray(out.critic_loss), np.asarray(out.actor_loss)], -1)
-    bad = ~np.isfinite(loss).all(-1)  # (runs, iters)
-    if bad.any():
-        r, it = np.argwhere(bad)[0]
-        run = runs[r]
-        which = "critic" if not np.isfinite(loss[r, it, 0]) else "actor"
-        grid = {k: v for k, v in run.items() if k not in ("run", "grid", "seed")}
-        raise NonFiniteLoss(
-            f"non-finite {which} loss at env step {(start_iter + it + 1) * num_envs} "
-            f"(iteration {start_iter + it}) of seed {run['seed']} (run {run['run']}"
-            f"{', ' + str(grid) if grid else ''}); training stopped, the last good "
-            "checkpoint is kept")
+    critic, actor = np.asarray(out.critic_loss), np.asarray(out.actor_loss)
+    bad = (np.asarray(out.frozen) if out.frozen is not None else
+           ~(np.isfinite(critic) & np.isfinite(actor)))  # (runs, iters)
+    found = {}
+    for r in np.nonzero(bad.any(-1))[0]:
+        if int(r) in known:
+            continue
+        it = int(np.argmax(bad[r]))
+        which = ("critic" if not np.isfinite(critic[r, it]) else
+                 "actor" if not np.isfinite(actor[r, it]) else "parameters")
+        found[int(r)] = {"env_step": int((start_iter + it + 1) * num_envs),
+                         "iteration": int(start_iter + it), "loss": which}
+    return found
 
+
+def divergence_text(run: dict, d: dict) -> str:
+    """``non-finite critic loss at env step N (iteration I) of seed S (run R, grid)``."""
+    what = (f"non-finite {d['loss']} loss" if d["loss"] != "parameters" else
+            "non-finite network parameters (after a finite loss)")
+    grid = {k: v for k, v in run.items() if k not in ("run", "grid", "seed")}
+    return (f"{what} at env step {d['env_step']} (iteration {d['iteration']}) of seed "
+            f"{run['seed']} (run {run['run']}{', ' + str(grid) if grid else ''})")
+
+
+def check_finite(out: ChunkOut, runs: list[dict], start_iter: int, num_envs: int) -> None:
+    """Raise :class:`NonFiniteLoss` naming the first run that diverged in the chunk."""
+    found = divergences(out, runs, start_iter, num_envs)
+    if found:
+        r = min(found, key=lambda k: (found[k]["iteration"], k))
+        raise NonFiniteLoss(f"{divergence_text(runs[r], found[r])}; training stopped, the "
+                            "last good checkpoint is kept")
 
 
 def _eval_rows(ev: EvalOut, runs, env_steps: int, final: bool) -> tuple[list[list], list[dict]]:
@@ -318,7 +341,8 @@ def to_host(tree, n_runs: int):
     if jax.process_count() > 1:
         from jax.experimental import multihost_utils
 
-        tree = multihost_utils.process_allgather(tree, tiled=True)
+        with _collective("gathering the chunk's outputs"):
+            tree = multihost_utils.process_allgather(tree, tiled=True)
     else:
         tree = jax.device_get(tree)
     return jax.tree.map(lambda x: np.asarray(x)[:n_runs], tree)
@@ -437,13 +461,103 @@ def distributed_init(coordinator: str | None = None, num_processes: int | None =
         if not 0 <= process_id < num_processes:
             raise InputError(f"--process-id: got {process_id}, allowed 0..{num_processes - 1}")
         jax.distributed.initialize(coordinator, num_processes, process_id)
+        watch_peers()
         return True
     slurm = ("SLURM_JOB_ID", "SLURM_STEP_NODELIST", "SLURM_NTASKS", "SLURM_PROCID",
              "SLURM_LOCALID")
     if all(v in os.environ for v in slurm) and int(os.environ["SLURM_NTASKS"]) > 1:
         jax.distributed.initialize()
+        watch_peers()
         return True
     return False
+
+
+PEER_TIMEOUT_ENV = "LAPJAX_PEER_TIMEOUT_S"
+PEER_TIMEOUT_S = 30.0  # default: a process silent this long is taken as lost
+LOST_PEER_EXIT = 75  # EX_TEMPFAIL: rerun the same command on every process to resume
+
+
+def watch_peers(timeout_s: float | None = None, beat_s: float = 1.0) -> None:
+    """A daemon thread that ends this process when another process of the run is lost.
+
+    Every process writes a beat counter into the JAX distributed key-value store each
+    ``beat_s`` and reads the others'.  A process whose counter has not moved for
+    ``timeout_s`` (default ``LAPJAX_PEER_TIMEOUT_S`` or 30 s; the coordinator, process 0,
+    counts as lost when the store stops answering that long) is lost -- killed, crashed
+    or preempted: this process prints one line naming it and exits with
+    :data:`LOST_PEER_EXIT` (75), instead of blocking in the next collective until JAX's
+    own heartbeat timeout (100 s) aborts it with a C++ stack trace.  A process that
+    exits normally (also after Ctrl-C, SIGTERM or an error) says so first (``atexit``),
+    so the others do not take it as lost.  Completed chunks are checkpointed: rerunning
+    the same command on every process resumes.  Uses the store of ``jax._src.distributed``
+    (JAX has no public handle on it)."""
+    import atexit
+    import os
+    import sys
+    import threading
+    import time
+
+    from jax._src import distributed
+
+    client = distributed.global_state.client
+    me, n = jax.process_index(), jax.process_count()
+    if client is None or n < 2:
+        return
+    timeout_s = float(os.environ.get(PEER_TIMEOUT_ENV, PEER_TIMEOUT_S)
+                      if timeout_s is None else timeout_s)
+    prefix = "lapjax/peers"
+
+    def done():
+        try:
+            client.key_value_set(f"{prefix}/done/{me}", "1", allow_overwrite=True)
+        except Exception:  # the store may already be gone
+            pass
+
+    atexit.register(done)
+
+    def lost(p: int, why: str) -> None:
+        print(f"lapjax: process {p} of {n} was lost ({why} for {timeout_s:g} s: killed, "
+              f"crashed or preempted); process {me} stops too (exit {LOST_PEER_EXIT}). "
+              "Completed chunks are checkpointed: rerun the same command on every process "
+              "to resume", file=sys.stderr, flush=True)
+        os._exit(LOST_PEER_EXIT)
+
+    def loop():
+        count, t0 = 0, time.monotonic()
+        seen = {p: (None, t0) for p in range(n) if p != me}
+        store_ok = t0
+        while True:
+            count += 1
+            now = time.monotonic()
+            try:
+                client.key_value_set(f"{prefix}/beat/{me}", str(count), allow_overwrite=True)
+                for p in list(seen):
+                    if _try_get(client, f"{prefix}/done/{p}") is not None:
+                        del seen[p]  # it finished: silence from it is expected
+                        continue
+                    v = _try_get(client, f"{prefix}/beat/{p}")
+                    if v != seen[p][0]:
+                        seen[p] = (v, now)
+                store_ok = now
+            except Exception:  # the store (process 0) does not answer
+                if me != 0 and now - store_ok > timeout_s:
+                    lost(0, "the coordinator did not answer")
+            for p, (_, t) in seen.items():
+                if now - t > timeout_s and now - store_ok <= beat_s * 5:
+                    lost(p, "no heartbeat")
+            time.sleep(beat_s)
+
+    threading.Thread(target=loop, name="lapjax-peers", daemon=True).start()
+
+
+def _try_get(client, key: str):
+    """The store's value at ``key``, None while it is unset."""
+    try:
+        return client.key_value_try_get(key)
+    except Exception as e:
+        if "NOT_FOUND" in str(e) or "not found" in str(e).lower():
+            return None
+        raise
 
 
 def _agree(flag: bool) -> bool:
@@ -453,14 +567,37 @@ def _agree(flag: bool) -> bool:
     import numpy as np
     from jax.experimental import multihost_utils
 
-    return bool(np.asarray(multihost_utils.process_allgather(np.int32(flag))).any())
+    with _collective("agreeing on a stop"):
+        return bool(np.asarray(multihost_utils.process_allgather(np.int32(flag))).any())
+
+
+class _collective:
+    """Turns the failure of a collective across processes (a peer that died closes its
+    connections: gloo raises at once) into :class:`lapjax.errors.LostProcess`."""
+
+    def __init__(self, what: str):
+        self.what = what
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, tp, e, tb):
+        if e is None or not isinstance(e, Exception) or isinstance(e, LostProcess):
+            return False
+        first = (str(e).splitlines() or [""])[0][:300]
+        raise LostProcess(
+            f"process {jax.process_index()} of {jax.process_count()}: a collective with "
+            f"the other processes failed while {self.what} ({first}): another process was "
+            "lost (killed, crashed or preempted). Completed chunks are checkpointed: rerun "
+            "the same command on every process to resume") from None
 
 
 # =========================================================================== the chunk loop
 
 def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = False,
                  progress: bool = True, max_chunks: int | None = None,
-                 plot: bool = True, mesh=None, on_chunk=None, tracker=None) -> dict:
+                 plot: bool = True, mesh=None, on_chunk=None, tracker=None,
+                 fail_on_diverge: bool = False) -> dict:
     """Train every run (grid point x seed) as one vmapped program; write DIR's files.
 
     One writer per run directory: the whole call holds ``DIR/.lock``
@@ -487,6 +624,13 @@ def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = F
     first chunk (with the env steps of the checkpoint a resume continues from), given
     every chunk's metrics.csv / eval.csv rows and host ChunkOut after its checkpoint, and
     closed at the end, also after an error.
+
+    A run whose losses or weights turn non-finite is *frozen* from that iteration (the
+    program keeps its last finite state and masks its outputs, :func:`lapjax.program.
+    make_train`): one warning line on stderr names it, the other runs go on, and
+    ``summary.json`` gives its ``diverged_at`` env step and ``diverged_loss``.  With one
+    run, or ``fail_on_diverge``, :class:`NonFiniteLoss` stops training instead (the last
+    good checkpoint is kept).
     Returns the summary dict (``{}`` when stopped before the end).
     """
     from pathlib import Path
@@ -502,7 +646,8 @@ def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = F
         with _DeferredStop() as flag:
             summary = _train_locked(settings, grid, out, resume=resume, progress=progress,
                                     max_chunks=max_chunks, plot=plot, stop=flag, mesh=mesh,
-                                    on_chunk=on_chunk, tracker=tracker)
+                                    on_chunk=on_chunk, tracker=tracker,
+                                    fail_on_diverge=fail_on_diverge)
         ok = True
         return summary
     finally:
@@ -514,7 +659,7 @@ def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = F
 
 def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progress: bool,
                   max_chunks: int | None, plot: bool, stop: dict, mesh=None,
-                  on_chunk=None, tracker=None) -> dict:
+                  on_chunk=None, tracker=None, fail_on_diverge: bool = False) -> dict:
     """:func:`run_training` with DIR locked."""
     import csv
     import json
@@ -581,6 +726,7 @@ def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progr
         metric_rows, eval_rows = meta["metric_rows"], meta["eval_rows"]
         wall_before = meta["wall_s"]
         last_stats = meta.get("last_eval")
+        diverged = {int(r): d for r, d in meta.get("diverged", {}).items()}
     else:
         state = progs.init(where.place(keys_host), hp)
         first_chunk = 0
@@ -591,6 +737,10 @@ def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progr
         metric_rows = eval_rows = 0
         wall_before = 0.0
         last_stats = None
+        diverged = {}
+    if diverged:  # frozen runs stay frozen
+        hp_host = build_hparams(settings, env, runs, [r in diverged for r in range(B)])
+        hp = where.place(hp_host)
 
     if tracker is not None and writer:
         tracker.start(record, resume_env_steps=min(first_chunk * bud.chunk_iters,
@@ -619,7 +769,18 @@ def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progr
                                  else jnp.int32(start_iter))
         chunk_out = to_host(chunk_out, B)
         dt = time.time() - t0
-        check_finite(chunk_out, runs, start_iter, n_env)
+        found = divergences(chunk_out, runs, start_iter, n_env, diverged)
+        if found and (fail_on_diverge or B == 1):
+            check_finite(chunk_out, runs, start_iter, n_env)
+        if found:  # frozen by the program from that iteration; recorded, the rest go on
+            for r in sorted(found):
+                diverged[r] = found[r]
+                if writer:
+                    print(f"lapjax: warning: {divergence_text(runs[r], found[r])}: that run "
+                          "is frozen there and counted as censored (success 0); the other "
+                          "runs go on (--fail-on-diverge stops instead)", file=sys.stderr)
+            hp_host = build_hparams(settings, env, runs, [r in diverged for r in range(B)])
+            hp = where.place(hp_host)
         rows = episode_rows(chunk_out, runs, start_iter, n_env, episode_counts)
         if writer:
             with open(out / "metrics.csv", "a", newline="") as fh:
@@ -641,7 +802,8 @@ def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progr
                 final_stats = last_stats
         wall = wall_before + (time.time() - t_start)
         meta = {"chunk": c, "metric_rows": metric_rows, "eval_rows": eval_rows,
-                "episode_counts": episode_counts, "wall_s": wall, "last_eval": last_stats}
+                "episode_counts": episode_counts, "wall_s": wall, "last_eval": last_stats,
+                "diverged": {str(r): d for r, d in sorted(diverged.items())}}
         if where.sharded:
             meta["padded_runs"] = where.padded
         ckpt.save(out, c, state, meta)
@@ -678,7 +840,7 @@ def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progr
         return {}
     wall = wall_before + (time.time() - t_start)
     counters = to_host((state.env_steps, state.updates), B)
-    summary = _summary(runs, final_stats, counters, wall)
+    summary = _summary(runs, final_stats, counters, wall, diverged)
     if writer:
         (out / "summary.json").write_text(jsonout.dumps(summary, indent=1))
         if plot:
@@ -715,19 +877,33 @@ def _restore(out, prog, keys_host, hp_host, where: _Placement):
     return state, meta
 
 
-def _summary(runs, stats, counters, wall: float) -> dict:
+def _summary(runs, stats, counters, wall: float, diverged: dict | None = None) -> dict:
+    """summary.json: per run its final evaluation, counters and ``diverged_at`` /
+    ``diverged_loss`` (None unless it diverged); ``mean`` over runs, a diverged run's
+    success rate counted as 0 (censored)."""
     import numpy as np
 
+    diverged = diverged or {}
     per = []
     env_steps, updates = (np.asarray(c) for c in counters)
     for r, run in enumerate(runs):
+        d = diverged.get(r)
         per.append({**run, **stats[r], "env_steps": int(env_steps[r]), "updates": int(updates[r]),
-                    "wall_s": wall})
-    keys = [k for k in per[0] if k not in ("run", "grid", "seed") and
-            isinstance(per[0][k], (int, float))]
-    mean = {k: float(np.nanmean([p[k] for p in per])) if not all(
+                    "wall_s": wall, "diverged_at": None if d is None else d["env_step"],
+                    "diverged_loss": None if d is None else d["loss"]})
+    keys = [k for k in per[0] if k not in ("run", "grid", "seed", "diverged_at") and
+            isinstance(per[0][k], (int, float)) and not isinstance(per[0][k], bool)]
+
+    def value(r, p, k):
+        return 0.0 if k == "success_rate" and r in diverged else p[k]
+
+    mean = {k: float(np.nanmean([value(r, p, k) for r, p in enumerate(per)])) if not all(
         isinstance(p[k], float) and math.isnan(p[k]) for p in per) else math.nan for k in keys}
     from lapjax.commands.info import device_record
 
+    note = "wall_s is the wall time of the whole vmapped program (all runs together)"
+    if diverged:
+        note += ("; mean success_rate counts the diverged runs as 0, their own entries keep "
+                 "the evaluation of their frozen policy")
     return {"mean": mean, "runs": per, "n_runs": len(per), "device": device_record(),
-            "note": "wall_s is the wall time of the whole vmapped program (all runs together)"}
+            "note": note}

@@ -150,6 +150,9 @@ class HParams:
     horizon: Array  # iterations of the whole run (TrainConfig.total_iters): schedules' length
     env: PyTree  # the environment's EnvParams
     her_ratio: Array  # replay "her": probability that a sampled transition is relabeled
+    # bool: the run diverged in an earlier chunk and stays frozen (None: no run did);
+    # set by the driver from its record of diverged runs (``lapjax.driver``)
+    frozen: Array | None = None
 
 
 @struct.dataclass
@@ -179,6 +182,8 @@ class ChunkOut(NamedTuple):
     actor_loss: Array  # (iters,)
     q: Array  # (iters,)
     epsilon: Array  # (iters,)
+    # (iters,) bool: the run is frozen after this iteration (it diverged here or earlier)
+    frozen: Array | None = None
 
 
 
@@ -237,13 +242,13 @@ def make_train(config: TrainConfig, env) -> Trainer:
     def _progress(i: Array, hp: HParams) -> Array:
         return i.astype(jnp.float32) / jnp.maximum(hp.horizon - 1.0, 1.0)
 
-    def _update_phase(ts: TrainState, hp: HParams, i: Array, key: Array):
+    def _update_phase(ts: TrainState, hp: HParams, i: Array, key: Array, frozen: Array):
         lr_scale = cosine_scale(_progress(i, hp), hp.lr_final)
         upd = hp.update.replace(actor_lr=hp.update.actor_lr * lr_scale,
                                 critic_lr=hp.update.critic_lr * lr_scale)
 
         def one(carry, j):
-            agent_state, buf = carry
+            agent_state, buf, bad = carry
             if use_her:
                 buf, sample = buffer.sample(buf, hp.her_ratio)
                 batch = (her.transitions(env, hp.env, sample) if cfg.n_step == 1 else
@@ -255,21 +260,26 @@ def make_train(config: TrainConfig, env) -> Trainer:
             do_actor = ((phase * cfg.updates_per_iter + j) % cfg.network.policy_delay) == 0
             if cfg.network.policy_delay == 1:
                 do_actor = True
-            agent_state, info = agent.update(
+            new, info = agent.update(
                 agent_state, batch, upd, jax.random.fold_in(key, j), do_actor
             )
-            return (agent_state, buf), info
+            # a non-finite loss or weight freezes the run: this and every later update
+            # keep the last finite agent state (checked here, beside the optimiser's
+            # elementwise update, where the check and the select are cheapest)
+            bad = jnp.logical_or(bad, jnp.logical_not(_finite(info, new)))
+            agent_state = jax.tree.map(lambda a, b: jnp.where(bad, a, b), agent_state, new)
+            return (agent_state, buf, bad), info
 
-        (agent_state, buf), infos = jax.lax.scan(
-            one, (ts.agent, ts.buffer), jnp.arange(cfg.updates_per_iter)
+        (agent_state, buf, bad), infos = jax.lax.scan(
+            one, (ts.agent, ts.buffer, frozen), jnp.arange(cfg.updates_per_iter)
         )
         ts = ts.replace(agent=agent_state, buffer=buf,
                         updates=ts.updates + cfg.updates_per_iter)
-        return ts, jax.tree.map(jnp.mean, infos)
+        return ts, jax.tree.map(jnp.mean, infos), bad
 
-    def _no_update(ts, hp, i, key):
+    def _no_update(ts, hp, i, key, frozen):
         z = jnp.zeros((), jnp.float32)
-        return ts, {"actor_loss": z, "critic_loss": z, "q": z}
+        return ts, {"actor_loss": z, "critic_loss": z, "q": z}, frozen
 
     use_pool = cfg.task_pool > 0
     if use_pool and not (hasattr(env, "sample_task") and hasattr(env, "task_state")):
@@ -285,7 +295,12 @@ def make_train(config: TrainConfig, env) -> Trainer:
                                 hp.env.init_low, hp.env.init_high)
         return jax.vmap(env.task_state, in_axes=(None, 0, 0))(hp.env, tasks, q0)
 
-    def _iteration(ts: TrainState, i: Array, hp: HParams, pool):
+    # a frozen run's buffer: "her" and "ring" rewrite the rows they would overwrite
+    # (``keep``), so only their pointers and key are selected; brax's queue has no such
+    # insert, and its whole buffer is selected each iteration
+    masked_insert = cfg.replay != "brax"
+
+    def _iteration(ts: TrainState, i: Array, hp: HParams, pool, frozen: Array):
         key, k_act, k_reset, k_upd = jax.random.split(ts.key, 4)
         obs = ts.env_state.obs
         mu = agent.policy(ts.agent.actor, obs)
@@ -310,15 +325,17 @@ def make_train(config: TrainConfig, env) -> Trainer:
         if use_her:  # the env recomputes obs/reward at sampling time (lapjax.agents.her)
             rows = her.HERRow(mech=ts.env_state.pipeline_state, action=action)
             achieved = jax.vmap(env.achieved_goal)(nxt.pipeline_state)
-            buf = buffer.insert(ts.buffer, rows, achieved, nxt.done)
+            buf = buffer.insert(ts.buffer, rows, achieved, nxt.done, keep=frozen)
         else:
-            buf = buffer.insert_internal(ts.buffer, Transition(
+            tr = Transition(
                 obs=obs,
                 action=action,
                 reward=nxt.reward.astype(jnp.float32),
                 next_obs=nxt.obs,
                 discount_mask=1.0 - terminal.astype(jnp.float32),
-            ))
+            )
+            buf = (buffer.insert_internal(ts.buffer, tr, keep=frozen) if masked_insert else
+                   buffer.insert_internal(ts.buffer, tr))
 
         ep_return = ts.ep_return + nxt.reward
         ep_steps = ts.ep_steps + 1
@@ -339,21 +356,60 @@ def make_train(config: TrainConfig, env) -> Trainer:
         )
         learn = jnp.logical_and((i + 1) % cfg.update_every == 0,
                                 (i + 1) * n >= cfg.warmup_steps)
-        ts, info = jax.lax.cond(learn, _update_phase, _no_update, ts, hp, i, k_upd)
+        ts, info, bad = jax.lax.cond(learn, _update_phase, _no_update, ts, hp, i, k_upd,
+                                     frozen)
         out = ChunkOut(done, ep_return, ep_steps, success,
-                       info["critic_loss"], info["actor_loss"], info["q"], eps)
+                       info["critic_loss"], info["actor_loss"], info["q"], eps, bad)
         return ts, out
 
     def chunk(ts: TrainState, hp: HParams, start_iter: Array):
         """``cfg.chunk_iters`` iterations from iteration index ``start_iter`` (unbatched)."""
         iters = start_iter + jnp.arange(cfg.chunk_iters, dtype=jnp.int32)
+        frozen = jnp.zeros((), bool) if hp.frozen is None else hp.frozen
         pool = None
         if use_pool:
             key, k_pool = jax.random.split(ts.key)
-            ts = ts.replace(key=key)
+            ts = ts.replace(key=jnp.where(frozen, ts.key, key))  # a frozen run's key stays
             pool = jax.vmap(env.sample_task, in_axes=(None, 0))(
                 hp.env, jax.random.split(k_pool, cfg.task_pool))
-        return jax.lax.scan(lambda t, i: _iteration(t, i, hp, pool), ts, iters)
+
+        def body(carry, i):
+            old, frozen = carry
+            new, out = _iteration(old, i, hp, pool, frozen)
+            now = out.frozen  # frozen before, or an update of this iteration diverged
+            new = _freeze(now, old, new)
+            nan = jnp.full((), jnp.nan, jnp.float32)
+            out = out._replace(done=jnp.logical_and(out.done, jnp.logical_not(now)),
+                               critic_loss=jnp.where(frozen, nan, out.critic_loss),
+                               actor_loss=jnp.where(frozen, nan, out.actor_loss),
+                               q=jnp.where(frozen, nan, out.q), frozen=now)
+            return (new, now), out
+
+        (ts, _), out = jax.lax.scan(body, (ts, frozen), iters)
+        return ts, out
+
+    def _finite(info: dict, agent_state) -> Array:
+        """An update's losses and the agent's new weights (actor and critic: the
+        optimiser and target states follow from them) are all finite; one reduction."""
+        total = sum(jnp.sum(x) for x in jax.tree.leaves((agent_state.actor, agent_state.critic))
+                    if jnp.issubdtype(x.dtype, jnp.floating))  # inf or NaN anywhere -> not finite
+        return jnp.isfinite(info["critic_loss"] + info["actor_loss"]) & jnp.isfinite(total)
+
+    def _freeze(now: Array, old: TrainState, new: TrainState) -> TrainState:
+        """``old`` where ``now`` (a run that diverged keeps its state from before this
+        iteration), else ``new``.  The agent is not selected: the update phase already
+        kept its last finite update.  Nor are the buffer's large arrays when its insert
+        was masked (see ``masked_insert``): a frozen run writes back the rows it would
+        overwrite."""
+        sel = lambda a, b: jnp.where(now, a, b)  # noqa: E731
+        if masked_insert:
+            buf = jax.tree.map(lambda a, b: b if b.ndim >= 2 else sel(a, b),
+                               old.buffer, new.buffer)
+        else:
+            buf = jax.tree.map(sel, old.buffer, new.buffer)
+        rest = {f.name: jax.tree.map(sel, getattr(old, f.name), getattr(new, f.name))
+                for f in dataclasses.fields(TrainState) if f.name not in ("buffer", "agent")}
+        return new.replace(buffer=buf, **rest)
 
     def evaluate(actor_vars: PyTree, hp: HParams, lesion_keys: Array,
                  episode_length: int) -> EvalOut:
@@ -463,8 +519,10 @@ def run_table(settings: dict, grid_pts: list[dict]) -> list[dict]:
     return rows
 
 
-def build_hparams(settings: dict, env, runs: list[dict]) -> HParams:
-    """Batched HParams (leading axis = run) from the setting and each run's grid point."""
+def build_hparams(settings: dict, env, runs: list[dict],
+                  frozen: list[bool] | None = None) -> HParams:
+    """Batched HParams (leading axis = run) from the setting and each run's grid point;
+    ``frozen[r]`` marks run ``r`` as diverged (it stays frozen, ``HParams.frozen``)."""
     def val(run, k):
         if k in run:  # a grid key may be absent from settings
             return run[k]
@@ -487,7 +545,8 @@ def build_hparams(settings: dict, env, runs: list[dict]) -> HParams:
                    lr_final=f32("lr_final"), noise_final=f32("noise_final"),
                    ou_theta=f32("ou_theta"),
                    horizon=jnp.full((B,), budget(settings).total_iters, jnp.float32),
-                   env=env_p, her_ratio=f32("her_ratio"))
+                   env=env_p, her_ratio=f32("her_ratio"),
+                   frozen=jnp.asarray(frozen if frozen is not None else [False] * B, bool))
 
 
 class Program(NamedTuple):

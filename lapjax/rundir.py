@@ -86,10 +86,11 @@ def load_run(run_dir, step: int | None = None):
     settings["hidden"] = tuple(settings["hidden"])
     runs = rec["runs"]
     env, cfg, prog = program_for(settings)
-    hp = build_hparams(settings, env, runs)
-    like = jax.eval_shape(prog.init, run_keys(runs), hp)
     # a checkpoint of a sharded run holds its runs padded to the device count that wrote it
     meta = ckpt.read_meta(run_dir, step)
+    diverged = meta.get("diverged", {})  # runs frozen by lapjax.driver
+    hp = build_hparams(settings, env, runs, [str(r) in diverged for r in range(len(runs))])
+    like = jax.eval_shape(prog.init, run_keys(runs), hp)
     saved = meta.get("padded_runs", len(runs))
     if saved != len(runs):
         like = jax.tree.map(lambda s: jax.ShapeDtypeStruct((saved,) + s.shape[1:], s.dtype), like)

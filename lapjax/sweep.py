@@ -62,7 +62,7 @@ TOP_KEYS = ("preset", "seeds", "set", "grid", "static")
 # results.csv: these identify a row, then every setting key (sorted), then RESULT_FIELDS
 ID_FIELDS = ["group", "run", "seed"]
 RESULT_FIELDS = ["env_steps", "updates", "success_rate", "median_steps_to_target",
-                 "median_ratio_to_min", "total_reward", "final"]
+                 "median_ratio_to_min", "total_reward", "final", "diverged_at", "diverged_loss"]
 
 
 @dataclass(frozen=True)
@@ -238,6 +238,10 @@ def _group_results(spec: SweepSpec, settings: dict, name: str, gdir: Path,
     from lapjax.program import updates_at
 
     runs = json.loads((gdir / "run.json").read_text())["runs"]
+    done = json.loads((gdir / "summary.json").read_text())["runs"]
+    # diverged_at: env step where the run diverged (empty: never; lapjax.driver)
+    div = [(cell(d["diverged_at"]) if d.get("diverged_at") is not None else "",
+            d.get("diverged_loss") or "") for d in done]
     rows = []
     with open(gdir / "eval.csv", newline="") as fh:
         for ev in csv.DictReader(fh):
@@ -247,7 +251,7 @@ def _group_results(spec: SweepSpec, settings: dict, name: str, gdir: Path,
             rows.append([name, ev["run"], ev["seed"]] + [cell(vals[k]) for k in keys] + [
                 ev["env_steps"], str(updates_at(settings, env_steps)), ev["success_rate"],
                 ev["median_steps_to_target"], ev["median_ratio_to_min"],
-                ev["mean_total_reward"], ev["final"]])
+                ev["mean_total_reward"], ev["final"], *div[int(ev["run"])]])
     return rows
 
 
@@ -317,7 +321,7 @@ def _check_record(out: Path, record: dict) -> None:
 
 
 def run_sweep(spec: SweepSpec, out_dir, *, progress: bool = True, mesh=None,
-              max_chunks: int | None = None, log=None) -> dict:
+              max_chunks: int | None = None, log=None, fail_on_diverge: bool = False) -> dict:
     """Train every group of ``spec`` into ``out_dir`` (resuming whatever is there) and
     write results.csv / metrics.csv; returns a summary: ``n_groups``, ``n_runs`` (per
     group), ``done`` (all groups finished), and per group its ``name``, ``static`` choice,
@@ -330,6 +334,9 @@ def run_sweep(spec: SweepSpec, out_dir, *, progress: bool = True, mesh=None,
     ``log``: ``--log`` backend names (:mod:`lapjax.tracking`): every run of every group
     trained in this call is tracked, TensorBoard under ``DIR/tb/gNNN/``, one W&B run per
     lapjax run grouped by sweep and group.
+    A run that diverges is frozen and recorded (``diverged_at``, ``diverged_loss`` in
+    results.csv), the others go on; ``fail_on_diverge`` stops the sweep instead
+    (:func:`lapjax.driver.run_training`).
     """
     import jax
 
@@ -399,7 +406,8 @@ def run_sweep(spec: SweepSpec, out_dir, *, progress: bool = True, mesh=None,
                 try:
                     summary = driver.run_training(s, spec.grid, gdir, resume=how == 1,
                                                   progress=False, max_chunks=left, mesh=mesh,
-                                                  on_chunk=on_chunk, tracker=tracker)
+                                                  on_chunk=on_chunk, tracker=tracker,
+                                                  fail_on_diverge=fail_on_diverge)
                 except driver.Interrupted as e:
                     if bar is not None:
                         bar.close()

@@ -27,6 +27,9 @@ runs are its seeds.  Per setting the report gives, following Agarwal et al. (202
 * the median over seeds of the final evaluation's median ratio of steps to target to
   the IK minimum (seeds whose policy completed no lesion have no ratio and are left out
   of this median; the count that defines it is reported);
+* a run that diverged (``diverged_at``, ``diverged_loss``: the env step and the loss;
+  :func:`lapjax.driver.run_training` froze it there) counts as success 0 at that
+  evaluation and after, so it is censored for steps to target; the table names it;
 * a ranking: by final-success IQM (higher first), then env steps to target (fewer
   first, not reached last), then file order.
 
@@ -69,11 +72,14 @@ ID_COLUMNS = ("group", "run", "seed")
 METRIC_COLUMNS = ("env_steps", "updates", "success_rate", "median_steps_to_target",
                   "median_ratio_to_min", "total_reward", "final")
 NOT_SETTING = {"seed_offset"}  # a setting's seeds may come from several offsets
+# optional (a sweep written before they existed lacks them): the env step where a run
+# diverged and which loss, empty for a healthy run (lapjax.driver)
+DIVERGED_COLUMNS = ("diverged_at", "diverged_loss")
 FIGURES = ("success_vs_env_steps.png", "final_success.png", "performance_profile.png")
 SUMMARY_FIELDS = ["rank", "setting", "group", "seeds", "final_success_iqm",
                   "final_success_ci_low", "final_success_ci_high", "steps_to_target_iqm",
                   "steps_to_target_ci_low", "steps_to_target_ci_high", "reached",
-                  "ratio_to_min_median", "ratio_to_min_seeds"]
+                  "ratio_to_min_median", "ratio_to_min_seeds", "diverged"]
 
 
 # ---------------------------------------------------------------------------- reading
@@ -128,7 +134,7 @@ def load_results(sweep_dir) -> tuple[list[str], dict[str, list[str]], list[dict]
                          "before its first evaluation)")
     col = {c: i for i, c in enumerate(header)}
     candidates = [c for c in header if c not in ID_COLUMNS and c not in METRIC_COLUMNS
-                  and c not in NOT_SETTING]
+                  and c not in NOT_SETTING and c not in DIVERGED_COLUMNS]
 
     by_run: dict[tuple[str, str], dict] = {}
     for line, r in body:
@@ -138,7 +144,12 @@ def load_results(sweep_dir) -> tuple[list[str], dict[str, list[str]], list[dict]
         seed = r[col["seed"]].strip()
         _number(seed, "seed", line, nan_ok=False)
         run = by_run.setdefault(key, {"group": key[0], "run": key[1], "seed": seed, "rows": [],
-                                      "values": {c: set() for c in candidates}, "line": line})
+                                      "values": {c: set() for c in candidates}, "line": line,
+                                      "diverged": None})
+        if "diverged_at" in col and r[col["diverged_at"]].strip():
+            at = _number(r[col["diverged_at"]], "diverged_at", line, nan_ok=False)
+            loss = r[col["diverged_loss"]].strip() if "diverged_loss" in col else ""
+            run["diverged"] = {"env_step": at, "loss": loss or "?"}
         if run["seed"] != seed:
             raise InputError(f"{RESULTS} line {line}, seed: got {seed!r} for run {key[1]} of group "
                              f"{key[0]} (line {run['line']} says {run['seed']!r}), allowed one seed per run")
@@ -162,6 +173,9 @@ def load_results(sweep_dir) -> tuple[list[str], dict[str, list[str]], list[dict]
         rows_ = sorted(run["rows"], key=lambda m: m["env_steps"])
         arr = {c: np.array([m[c] for m in rows_], np.float64) for c in METRIC_COLUMNS}
         xs = arr["env_steps"]
+        if run["diverged"] is not None:  # censored: success 0 from the step it diverged at
+            arr["success_rate"] = np.where(xs >= run["diverged"]["env_step"], 0.0,
+                                           arr["success_rate"])
         if np.any(np.diff(xs) == 0):
             raise InputError(f"{RESULTS}: got two rows at the same env_steps for run {run['run']} of "
                              f"group {run['group']}, allowed one row per run and evaluation")
@@ -171,7 +185,7 @@ def load_results(sweep_dir) -> tuple[list[str], dict[str, list[str]], list[dict]
                              f"of group {run['group']}, allowed final = 1 on its last evaluation")
         runs.append({"group": run["group"], "run": run["run"], "seed": run["seed"],
                      "setting": tuple(next(iter(run["values"][c])) for c in keys),
-                     "complete": bool(last.size), **arr})
+                     "complete": bool(last.size), "diverged": run["diverged"], **arr})
     values = {c: sorted({r["setting"][i] for r in runs}, key=_natural) for i, c in enumerate(keys)}
     return keys, values, runs
 
@@ -216,6 +230,8 @@ def _setting_stats(runs: list[dict], target: float, n_resamples: int, level: flo
                             "reached": int(np.isfinite(reach).sum())},
         "ratio_to_min": {"median": float(np.median(ratio[ok])) if ok.any() else math.nan,
                          "seeds": int(ok.sum())},
+        "diverged": [{"seed": _value(r["seed"]), "run": _value(r["run"]), **r["diverged"]}
+                     for r in runs if r["diverged"] is not None],
     }
 
 
@@ -311,7 +327,8 @@ def _write_summary(path: Path, settings: list[dict]) -> Path:
                         "steps_to_target_iqm": st["iqm"], "steps_to_target_ci_low": st["ci"][0],
                         "steps_to_target_ci_high": st["ci"][1], "reached": st["reached"],
                         "ratio_to_min_median": s["ratio_to_min"]["median"],
-                        "ratio_to_min_seeds": s["ratio_to_min"]["seeds"]})
+                        "ratio_to_min_seeds": s["ratio_to_min"]["seeds"],
+                        "diverged": len(s["diverged"])})
     return path
 
 
@@ -348,7 +365,10 @@ def format_table(res: dict) -> str:
     if res["fixed"]:
         head.append(f"{len(res['fixed'])} setting columns are equal in every run (JSON: 'fixed'); "
                     f"settings differ in: {', '.join(res['varying']) or 'nothing'}")
-    return "\n".join(head + lines)
+    tail = [f"diverged: {s['label']}, seed {d['seed']} (run {d['run']}, group {s['group']}) at "
+            f"env step {d['env_step']:.0f} ({d['loss']}): counted as success 0 from there"
+            for s in res["settings"] for d in s.get("diverged", [])]
+    return "\n".join(head + lines + tail)
 
 
 def _plot(out: Path, settings: list[dict], target: float, level: float) -> list[Path]:

@@ -262,8 +262,10 @@ def chunk_points(settings: dict, n_runs: int, env_steps: int, metric_rows, eval_
             continue
         step = int(ends[w]) * n_env
         for r in range(n_runs):
+            vals = {tag: x[r, a:b][mask] for tag, x in zip(LOSS_TAGS, losses)}
+            vals = {tag: v[np.isfinite(v)] for tag, v in vals.items()}  # a diverged run: NaN
             points[r].setdefault(step, {}).update(
-                {tag: float(x[r, a:b][mask].mean()) for tag, x in zip(LOSS_TAGS, losses)})
+                {tag: float(v.mean()) for tag, v in vals.items() if v.size})
 
     # evaluations (eval.csv rows)
     col = {k: EVAL_FIELDS.index(k) for k in EVAL_TAGS}

@@ -123,8 +123,10 @@ def test_load_run_policy(uninterrupted):
 
 
 def test_nonfinite_loss_names_step_and_seed(tmp_path):
+    """A run of one seed stops (with several, the diverged run is frozen and the others
+    go on: tests/test_diverge.py)."""
     # env.distance_weight is an array leaf: the shared tiny program is reused as is
-    s = _settings(**{"env.distance_weight": 1e38})  # squares overflow float32 -> inf TD loss
+    s = _settings(seeds=1, **{"env.distance_weight": 1e38})  # squares overflow -> inf TD loss
     with pytest.raises(training.NonFiniteLoss, match=r"env step \d+.*seed 0"):
         training.run_training(s, {}, tmp_path / "nan", progress=False, plot=False)
     assert checkpoint.latest_step(tmp_path / "nan") is None  # nothing bad was saved

@@ -93,17 +93,28 @@ class HERReplay:
             ep_count=jnp.zeros((n,), jnp.int32),
             pos=jnp.zeros((), jnp.int32), filled=jnp.zeros((), jnp.int32), key=key)
 
-    def insert(self, state: HERState, rows: HERRow, achieved: Array, done: Array) -> HERState:
-        """Write one step of every env (leading axis num_envs); ``done`` ends episodes."""
-        flat = jax.vmap(lambda r: flatten_util.ravel_pytree(r)[0])(rows)
+    def insert(self, state: HERState, rows: HERRow, achieved: Array, done: Array,
+               keep: Array | None = None) -> HERState:
+        """Write one step of every env (leading axis num_envs); ``done`` ends episodes.
+        ``keep`` (a bool scalar, may be traced): where true the buffer is left as it was
+        (the slot it would overwrite is written back, the positions stay)."""
+        flat = jax.vmap(lambda r: flatten_util.ravel_pytree(r)[0])(rows).astype(jnp.float32)
+        achieved = achieved.astype(jnp.float32)
         p = state.pos
+        ep_id, ended, step = state.ep_count, (done > 0.5).astype(jnp.int32), 1
+        if keep is not None:
+            flat = jnp.where(keep, state.data[p], flat)
+            achieved = jnp.where(keep, state.achieved[p], achieved)
+            ep_id = jnp.where(keep, state.ep_id[p], ep_id)
+            ended = jnp.where(keep, 0, ended)
+            step = jnp.where(keep, 0, 1)
         return state.replace(
-            data=state.data.at[p].set(flat.astype(jnp.float32)),
-            achieved=state.achieved.at[p].set(achieved.astype(jnp.float32)),
-            ep_id=state.ep_id.at[p].set(state.ep_count),
-            ep_count=state.ep_count + (done > 0.5).astype(jnp.int32),
-            pos=(p + 1) % self.slots,
-            filled=jnp.minimum(state.filled + 1, self.slots))
+            data=state.data.at[p].set(flat),
+            achieved=state.achieved.at[p].set(achieved),
+            ep_id=state.ep_id.at[p].set(ep_id),
+            ep_count=state.ep_count + ended,
+            pos=(p + step) % self.slots,
+            filled=jnp.minimum(state.filled + step, self.slots))
 
     def sample(self, state: HERState, her_ratio: Array) -> tuple[HERState, HERSample]:
         key, k_slot, k_env, k_off, k_rel = jax.random.split(state.key, 5)

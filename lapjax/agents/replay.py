@@ -42,15 +42,23 @@ class RingBuffer:
             key=key,
         )
 
-    def insert_internal(self, state: ReplayBufferState, samples) -> ReplayBufferState:
+    def insert_internal(self, state: ReplayBufferState, samples,
+                        keep=None) -> ReplayBufferState:
+        """Write ``samples`` (leading axis: rows) at the insert position.  ``keep`` (a
+        bool scalar, may be traced): where true the buffer is left as it was (the rows
+        it would overwrite are written back, the positions stay)."""
         update = self._flatten_fn(samples)
         cap = self._data_shape[0]
         idx = (state.insert_position + jnp.arange(update.shape[0])) % cap
+        added = jnp.int32(update.shape[0])
+        if keep is not None:
+            update = jnp.where(keep, state.data[idx], update)
+            added = jnp.where(keep, 0, added)
         data = state.data.at[idx].set(update)
         return state.replace(
             data=data,
-            insert_position=(state.insert_position + update.shape[0]) % cap,
-            sample_position=jnp.minimum(state.sample_position + update.shape[0], cap),
+            insert_position=(state.insert_position + added) % cap,
+            sample_position=jnp.minimum(state.sample_position + added, cap),
         )
 
     def sample_internal(self, state: ReplayBufferState):

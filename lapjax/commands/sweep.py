@@ -30,6 +30,9 @@ def _train_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="lapjax sweep FILE", description=__doc__.splitlines()[0])
     p.add_argument("--out", required=True, help="sweep directory (a rerun resumes it)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--fail-on-diverge", action="store_true",
+                   help="stop the sweep when a run's loss turns non-finite (default: that run "
+                        "is frozen, recorded in results.csv as diverged_at, the others go on)")
     p.add_argument("--coordinator", default=None, metavar="HOST:PORT",
                    help="JAX distributed coordinator (process 0's host and a free port)")
     p.add_argument("--num-processes", type=int, default=None, metavar="N")
@@ -103,7 +106,8 @@ def run(args) -> int:
 
     spec = sweep.load(args.file)
     try:
-        summary = sweep.run_sweep(spec, opts.out, progress=not opts.no_progress, log=opts.log)
+        summary = sweep.run_sweep(spec, opts.out, progress=not opts.no_progress, log=opts.log,
+                                     fail_on_diverge=opts.fail_on_diverge)
     except driver.NonFiniteLoss as e:
         print(f"lapjax sweep: error: {e}", file=sys.stderr)
         return 1

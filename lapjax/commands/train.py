@@ -36,6 +36,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="override any preset key (repeatable), e.g. --set actor_lr=3e-4")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--fail-on-diverge", action="store_true",
+                   help="stop when any seed's loss turns non-finite (default: that seed is "
+                        "frozen and recorded, the others go on; one seed always stops)")
     p.add_argument("--out", required=True, help="run directory")
     p.add_argument("--log", action="append", default=[], choices=("tensorboard", "wandb"),
                    metavar="BACKEND", help="experiment tracking, repeatable: tensorboard "
@@ -85,7 +88,8 @@ def run(args) -> int:
     tracker = tracking.make(getattr(args, "log", None), args.out)  # missing package: exit 2
     try:
         summary = training.run_training(settings, grid, args.out, resume=args.resume,
-                                        progress=not args.no_progress, tracker=tracker)
+                                        progress=not args.no_progress, tracker=tracker,
+                                        fail_on_diverge=args.fail_on_diverge)
     except training.NonFiniteLoss as e:
         print(f"lapjax train: error: {e}", file=sys.stderr)
         return 1
