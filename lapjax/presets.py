@@ -10,59 +10,21 @@ A *setting* is one flat ``dict`` of ``key -> value``.  Keys are of three kinds:
   ``env.success_bonus``, ``env.distance_weight``, ...).  The task defaults
   (tolerances, joint step, initial joints) stay as they are in both presets.
 
-``paper`` is the paper's DDPG verbatim (docs/MODEL.md §7) (budget: 2000 episodes x 600 steps is taken
-as its upper bound, 1.2M env steps per seed, since episodes end early on success);
-``fast`` is lapjax's tuned setting (TD3, 256x256, 16 envs, Gaussian noise, the ``fine``
-descriptor, 800k env steps).  Target: >= 95% evaluation success within 10 CPU minutes.
-Measured on a 2-core CPU (1000 unseen lesions, lesion_seed 0), ``lapjax train --preset
-fast --set seed_offset=K``: seeds 0 / 1 / 2 / 3 reach 95.8 / 97.6 / 95.6 / 96.9 % at 800k
-env steps (91.7 / 93.4 / 91.4 / 90.6 % at 400k) in 8.0-8.3 minutes wall each, compile
-and both evaluations included.  The 128x128 network of the first version reached 94.1 % (seed 0)
-in 3.5 minutes; width, not more steps, was what helped (128x128 at 1.6M: 93.1 %).
+Three presets (:data:`PRESETS`):
 
-``efficient`` is lapjax's sample-efficient setting: ``fast``'s TD3 with hindsight goal
-relabeling (``replay = "her"``, ``her_ratio`` 0.8, :mod:`lapjax.agents.her`) and 3-step
-returns (``n_step`` 3, :func:`lapjax.agents.her.nstep_transitions`), LayerNorm critics,
-an update-to-data ratio of 2 (32 updates per vector step of 16 envs), a 128x128 network,
-the Polyak-averaged actor evaluated (``eval_actor = "target"``), the ``"log"`` reward
-(the paper reward with each distance on a log scale of its tolerance,
-:mod:`lapjax.rewards`) with a small action cost (``env.action_cost`` 0.05: -0.05 mean(a^2)
-per step) and a 100k-env-step budget, warm-up (2,000 steps) included.  Its target is
->= 95 % evaluation success within 100k env steps in 4 of 5 seeds; ``lapjax bench
-sample-efficiency`` measures it (README "Results").
-Measured there (2026-12-16, 5 seeds, 100k env steps, 1000 lesions): 95 % reached by 4 of
-5 seeds (at 50k, 60k, 60k and 80k; the fifth peaks at 94.2 %), 90 % by all 5 (median
-40k), 95.8 % median final success (94.1-97.1 %), median steps to target 1.00x the IK
-minimum, 196,032 gradient updates -- the target is met.  With one-step returns
-(``efficient-1-step``, the preset before it, same seeds): 94.5 % (92.7-95.3 %), 90 % by 5
-seeds (median 50k), 95 % by 3 (median 90k); the 3-step returns cost ~2 % more wall time
-and no updates.  One-step returns at ratio 1 (``efficient-1-step-utd-1``): 94.2 %, 95 %
-by 2, 98,016 updates (the median success at 20k env steps 54.7 % against 84.9 % at ratio
-2); at ratio 4 (``efficient-1-step-utd-4``): 94.5 %, 90 % by 5 at a median 30k, 95 % by 3
-(median 70k), 392,064 updates -- faster early, the same plateau.  Without the action cost
-(one-step, ratio 1): 92.9 % (85.3-96.0 %), 90 % by 4 seeds (median 80k), 95 % by 1.  Why the cost: the failing
-deterministic policies chatter (+a, -a, +a ... between two poses a few millimetres either
-side of the goal), and the same policies with action noise succeed on 8-15 points more
-lesions.  With the paper reward (2026-12-14, ratio 1): 88.4 %; without relabeling 86.7 %;
-at fast's update ratio 1/16 13.3 %; ``fast`` itself 70.0 %, brax's SAC 45.8 %, PPO 40.6 %
-at the same budget.
-Screening runs (seeds 1 and 2, ``lapjax sweep``, final success at 100k unless noted):
-action cost 0.05 95.5 / 95.9 % and 0.2 87.0 / 88.7 % (preset without it: 85.3 / 94.4 %);
-the CAPS actor penalties (``action_smoothing``, temporal weight 0.1 or 0.5, spatial 0.1)
-76.6 / 92.8 % and 85.7 / 80.0 % at 60k (preset without them: 89.9 / 85.3 % at 60k).
-At ratio 1, with cosine lr decay to 0.1 (``lr_final``, 5 seeds, 100k): 90.0 % median,
-no seed at 95 %.  At ratio 1, with the exploration std decayed linearly to a quarter
-(``noise_final`` 0.25, so late training episodes meet the deterministic policy's own
-cycles; 5 seeds, 100k, ``lapjax bench``): 93.2 % median (91.0-95.0 %), 90 % by 5 seeds
-(median 80k), 95 % by 2 -- no better.  Batch 512 instead of 256 (ratio 2, seeds 2 and 3,
-``lapjax sweep``): final 94.4 / 87.0 %, peak 94.4 / 90.6 %, against a peak of 94.0 / 94.9 %
-for the preset's seeds 2 and 3 -- no better.
-Earlier exploratory single runs (paper reward, seed 0 unless noted, 100k env steps):
-256x256 at update-to-data 1/2 without LayerNorm 89.8 %, with LayerNorm and the target
-actor 91.1 %, plus lr decay to 0.1 and noise decay to 0.3 82.2 %; at 70k env steps
-128x128 at ratio 1 reached 90.4 / 85.6 % (seeds 0 / 1, target-policy noise 0.2) and
-86.1 / 85.7 % with target-policy noise 0.1.  ``fast`` with the log reward (2 seeds)
-reached 72 / 75 % at 100k and 80 / 79 % at 150k env steps.
+* ``paper``: the paper's DDPG verbatim (docs/MODEL.md §7); budget 2000 episodes x 600 steps
+  taken as its upper bound, 1.2M env steps per seed (episodes end early on success);
+* ``fast``: TD3, 256x256, 16 envs, Gaussian noise, the ``fine`` descriptor, 800k env
+  steps; the wall-time preset;
+* ``efficient``: ``fast``'s TD3 with hindsight relabeling (``replay = "her"``,
+  ``her_ratio`` 0.8, :mod:`lapjax.agents.her`), 3-step returns (``n_step`` 3), LayerNorm
+  critics, update-to-data ratio 2 (32 updates per vector step of 16 envs), 128x128, the
+  Polyak-averaged actor evaluated (``eval_actor = "target"``), the ``"log"`` reward
+  (:mod:`lapjax.rewards`) with an action cost (``env.action_cost`` 0.05), 100k env steps
+  (2,000 of warm-up); the sample-efficiency preset (``lapjax bench sample-efficiency``).
+
+What each was measured at, what was tried before it and with which command:
+``docs/results/presets.md``.
 """
 
 from __future__ import annotations

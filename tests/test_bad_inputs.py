@@ -261,6 +261,7 @@ CASES = [
     (["bench", "sweep", "--iters", "0"], "--iters: got 0, allowed >= 1"),
     (["bench", "sweep", "--repeats", "0"], "--repeats: got 0, allowed >= 1"),
     (["bench", "sweep", "--cpu-devices", "-1"], "--cpu-devices: got -1, allowed >= 0"),
+    (["bench", "sweep", "--run-block", "-1"], "--run-block: got -1, allowed >= 0 (0: auto)"),
     (["bench", "sweep", "--time-limit", "0"], "--time-limit: got 0.0, allowed > 0"),
     (["bench", "sweep", "--preset", "nope"], "--preset: got 'nope'"),
     ([*_SE, "--methods", "efficient,nope"], "--methods: got 'efficient,nope', allowed a comma-separated"),

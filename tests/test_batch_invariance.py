@@ -54,10 +54,9 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
-# ``efficient`` (128x128, HER, n-step) runs through the same over_runs blocks; it is not in
-# the suite yet (each preset costs ~5 CPU-minutes of compiling here): run this file's
-# SCRIPT with argument ``efficient`` to check it
-@pytest.mark.parametrize("preset", ["fast"])
+# ``efficient``: 128x128, HER, 3-step returns, 2 updates per iteration at this scale
+# (85 s here for its three programs, measured alone 2026-12-17)
+@pytest.mark.parametrize("preset", ["fast", "efficient"])
 def test_a_seed_alone_equals_it_in_six_runs_on_one_and_four_devices(preset):
     # XLA's optimisations on: with them off (JAX_DISABLE_MOST_OPTIMIZATIONS) the guarantee
     # does not hold (measured: alone and in six runs differ in the 6th digit)

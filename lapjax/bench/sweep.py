@@ -62,6 +62,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="skip the remaining cases once S seconds would be passed (a case is "
                         "predicted to take as long as the previous one); skipped cases are listed")
     p.add_argument("--small", action="store_true", help="tiny setting, runs 3, devices 1,2 (tests)")
+    p.add_argument("--run-block", type=int, default=None, metavar="B",
+                   help="the setting's run_block: runs vmapped together, blocks of them in "
+                        "sequence (default: the preset's, 0 = auto: 1 on a CPU); a B of at "
+                        "least the run count is one vmap over all runs, the layout before "
+                        "run_block")
     p.add_argument("--json", action="store_true", help="print the results as JSON only")
 
 
@@ -160,6 +165,13 @@ def measure(settings: dict, runs_list: list[int], devices_list: list[int], iters
             "skipped_for_time": skipped_time}
 
 
+def training_run_block(settings: dict) -> int:
+    """The run_block the timed program used (the setting's, or auto's choice)."""
+    from lapjax.program import run_block
+
+    return run_block(settings)
+
+
 def format_row(r: dict) -> str:
     pad = f" (padded to {r['padded_runs']})" if r["padded_runs"] != r["runs"] else ""
     return (f"runs {r['runs']:>4} devices {r['devices']}: {r['env_steps_per_s']:>12,.0f} env steps/s "
@@ -170,7 +182,8 @@ def format_table(res: dict) -> str:
     from lapjax.commands.info import device_label
 
     lines = [f"sweep benchmark on {device_label(res['device'])}: hidden {tuple(res['preset_hidden'])}, "
-             f"{res['num_envs']} envs and batch {res['batch_size']} per run"]
+             f"{res['num_envs']} envs and batch {res['batch_size']} per run"
+             + (f", run_block {res['run_block']}" if res.get("run_block") else "")]
     if res.get("forced_cpu_devices"):
         lines.append(f"({res['forced_cpu_devices']} forced CPU devices sharing {res['cpu_cores']} "
                      "cores: multi-device rows measure partitioning overhead, not added compute)")
@@ -191,7 +204,7 @@ def _child_argv(args) -> list[str]:
     argv = ["bench", "sweep", "--preset", args.preset, "--repeats", str(args.repeats),
             "--cpu-devices", str(args.cpu_devices), "--json"]
     for flag, v in (("--runs", args.runs), ("--devices", args.devices), ("--iters", args.iters),
-                    ("--time-limit", args.time_limit)):
+                    ("--time-limit", args.time_limit), ("--run-block", args.run_block)):
         if v is not None:
             argv += [flag, str(v)]
     if args.small:
@@ -221,6 +234,10 @@ def run(args: argparse.Namespace) -> int:
     settings = presets.preset(args.preset)
     if args.small:
         settings = presets.apply_overrides(settings, SMALL)
+    if args.run_block is not None:
+        if args.run_block < 0:
+            raise InputError(f"--run-block: got {args.run_block}, allowed >= 0 (0: auto)")
+        settings = presets.apply_overrides(settings, {"run_block": args.run_block})
 
     def log(msg):
         print(msg, file=sys.stderr, flush=True)
@@ -241,6 +258,7 @@ def run(args: argparse.Namespace) -> int:
         res["device"] = device_record()
         res["preset"] = args.preset
         res["small"] = bool(args.small)
+        res["run_block"] = training_run_block(settings)
         res["cpu_cores"] = os.cpu_count()
         forced = os.environ.get("JAX_NUM_CPU_DEVICES") if jax.default_backend() == "cpu" else None
         res["forced_cpu_devices"] = int(forced) if forced else None
