@@ -7,6 +7,7 @@ import shutil
 import pytest
 
 from lapjax import checkpoint, jsonout, training
+import golden
 from tiny_run import TINY, tiny_settings
 
 
@@ -52,6 +53,11 @@ def _assert_same_bytes(out, full) -> None:
             pytest.fail(f"{name}: resumed != uninterrupted from line {i + 1} "
                         f"({len(a)} vs {len(b)} lines): {a[i:i + 1]} vs {b[i:i + 1]}")
         assert b"\r" not in want
+
+
+def test_golden_ring(uninterrupted):
+    """tests/golden.py: the tiny ring-buffer TD3 run writes the committed bytes."""
+    golden.check("ring", uninterrupted[0])
 
 
 def test_resume_equals_uninterrupted(uninterrupted, tmp_path):

@@ -7,6 +7,7 @@ import json
 
 import pytest
 
+import golden
 from lapjax import checkpoint, training
 from test_checkpoint import _assert_same_bytes, _kill_after_first_chunk_and_resume, _settings, _strip
 
@@ -59,5 +60,6 @@ def test_resume_equals_uninterrupted_per_family(family, tmp_path):
     assert {(e - 1) // 160 for e in ends} == {0, 1, 2}
     with open(full / "eval.csv") as fh:
         assert [int(r["env_steps"]) for r in csv.DictReader(fh)] == [320, 320, 480, 480]
+    golden.check(family, full)  # tests/golden.py: the committed bytes (last: it may skip)
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+import golden
 from lapjax import sweep
 from lapjax.cli import main
 from tiny_run import TINY
@@ -147,6 +148,11 @@ def test_results_schema_and_contents(runs):
     for g in ("g000", "g001"):
         want += [f"{g},{x}" for x in (ref / "groups" / g / "metrics.csv").read_text().splitlines()[1:]]
     assert lines == want and len(lines) > 1
+
+
+def test_golden_sweep(runs):
+    """tests/golden.py: the one-device sweep writes the committed bytes."""
+    golden.check("sweep", runs[1])
 
 
 def test_sharded_over_4_devices_equals_one_device(runs):
