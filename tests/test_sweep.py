@@ -122,7 +122,7 @@ def test_results_schema_and_contents(runs):
         header = next(csv.reader(fh))
     assert header == ["group", "run", "seed"] + keys + [
         "env_steps", "updates", "success_rate", "median_steps_to_target", "median_ratio_to_min",
-        "total_reward", "final"]
+        "total_reward", "final", "diverged_at", "diverged_loss"]
     assert keys == sorted(keys) and {"actor_lr", "hidden", "total_steps", "descriptor"} <= set(keys)
     rows = _rows(ref / "results.csv")
     # g000: 160 steps, one evaluation; g001: 320 steps, evaluations at 160 and 320
@@ -131,6 +131,7 @@ def test_results_schema_and_contents(runs):
         [("g001", str(i), "160", "0") for i in range(3)] +
         [("g001", str(i), "320", "1") for i in range(3)])
     assert {r["hidden"] for r in rows} == {"16x16"} and {r["seed"] for r in rows} == {"0"}
+    assert {(r["diverged_at"], r["diverged_loss"]) for r in rows} == {("", "")}  # all healthy
     assert [float(r["actor_lr"]) for r in rows[:3]] == GRID
     assert [r["total_steps"] for r in rows] == ["160"] * 3 + ["320"] * 6
     for g, n_final in (("g000", 3), ("g001", 3)):
