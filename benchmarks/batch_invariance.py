@@ -4,7 +4,7 @@
 
 Each ``RUNS:DEVICES`` argument trains ``RUNS`` seeds for one 2,048-step chunk of the preset
 (warm-up 1,024): ``DEVICES`` 0 is the plain jitted program of one device, otherwise
-:func:`lapjax.driver.sharded_program` over that many devices.  Equal hashes = the same
+:func:`lapjax.devices.sharded_program` over that many devices.  Equal hashes = the same
 bits (docs/results/batch_invariance.md).  Add ``--set run_block=N`` style overrides as a
 JSON object in ``LAPJAX_OVERRIDES`` (e.g. ``'{"run_block": 4}'``).
 """
@@ -18,7 +18,7 @@ import time
 import jax
 import numpy as np
 
-from lapjax import driver, presets, program
+from lapjax import devices, presets, program
 
 
 def main(preset: str, layouts: list[tuple[int, int]]) -> None:
@@ -40,9 +40,9 @@ def main(preset: str, layouts: list[tuple[int, int]]) -> None:
             st = prog.init(keys, hp)
             st, _ = prog.chunk(st, hp, np.int32(0))
         else:
-            mesh = driver.run_mesh(jax.devices()[:ndev])
-            where = driver._Placement(mesh, n, driver.padded_count(n, mesh), True)
-            sp = driver.sharded_program(prog.trainer, mesh)
+            mesh = devices.run_mesh(jax.devices()[:ndev])
+            where = devices.Placement(mesh, n, devices.padded_count(n, mesh), True)
+            sp = devices.sharded_program(prog.trainer, mesh)
             hpp = where.place(jax.device_get(hp))
             st = sp.init(where.place(np.asarray(keys)), hpp)
             st, _ = sp.chunk(st, hpp, where.whole(np.int32(0)))

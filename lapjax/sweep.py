@@ -39,7 +39,7 @@ Rerunning the same sweep into the same DIR resumes it: finished groups (``summar
 written) are skipped, an interrupted group continues from its last checkpoint
 (:func:`lapjax.driver.run_training` with ``resume``), and the files end exactly as an
 uninterrupted sweep's.  Runs are laid over every device of every process
-(:func:`lapjax.driver.run_mesh`).
+(:func:`lapjax.devices.run_mesh`).
 """
 
 from __future__ import annotations
@@ -327,7 +327,7 @@ def run_sweep(spec: SweepSpec, out_dir, *, progress: bool = True, mesh=None,
     group), ``done`` (all groups finished), and per group its ``name``, ``static`` choice,
     whether it was ``skipped`` (finished earlier) and its mean final ``success_rate``.
 
-    Every process of a multi-process run (:func:`lapjax.driver.distributed_init`) calls
+    Every process of a multi-process run (:func:`lapjax.devices.distributed_init`) calls
     this with the same arguments; process 0 writes the sweep's files.  ``mesh`` (default
     every device) is passed to :func:`lapjax.driver.run_training`; ``max_chunks`` stops
     after that many chunks in this call, over all groups (tests: a killed sweep).

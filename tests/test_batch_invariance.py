@@ -16,7 +16,7 @@ SCRIPT = textwrap.dedent("""
     import csv, io, sys, tempfile
     import jax
     from lapjax import presets, training
-    from lapjax.driver import run_mesh
+    from lapjax.devices import run_mesh
 
     preset = sys.argv[1]
     base = presets.apply_overrides(presets.preset(preset), {

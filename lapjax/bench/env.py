@@ -267,7 +267,7 @@ def measure(sizes, steps, loop_envs, numpy_max, repeats, log=None):
         v = rate.get(("numpy-vec", n))
         ratios.append({"n_envs": n, "jax_over_numpy_vec": (j / v) if v else None,
                        "jax_over_python_loop": (j / loop_rate) if loop_rate else None})
-    from lapjax.commands.info import device_record
+    from lapjax.devices import device_record
 
     return {
         "benchmark": "env",
@@ -283,7 +283,7 @@ def measure(sizes, steps, loop_envs, numpy_max, repeats, log=None):
 
 
 def format_table(res) -> str:
-    from lapjax.commands.info import device_label
+    from lapjax.devices import device_label
 
     rate = {(r["impl"], r["n_envs"]): r["steps_per_s"] for r in res["rows"]}
     loop = [r for r in res["rows"] if r["impl"] == "python-loop"]

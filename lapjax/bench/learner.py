@@ -136,7 +136,7 @@ def run(args) -> int:
     import jax
 
     from lapjax import presets
-    from lapjax.commands.info import device_label, device_record
+    from lapjax.devices import device_label, device_record
 
     backend = jax.default_backend()
     seed_list = (_parse_list(args.seeds, "--seeds") if args.seeds is not None

@@ -64,7 +64,7 @@ def run_bench(sizes, ref_lesions: int, repeats: int, seed: int) -> dict:
             rate = n / best
             rows.append({"impl": name, "batch": n, "plans_per_s": rate, "compile_s": compile_s,
                          "speedup": rate / ref_rate})
-    from lapjax.commands.info import device_record
+    from lapjax.devices import device_record
 
     return {"benchmark": "planner", "device": device_record(), "rows": rows}
 
@@ -79,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(jsonout.dumps(out))
         return 0
-    from lapjax.commands.info import device_label
+    from lapjax.devices import device_label
 
     print(f"planner benchmark on {device_label(out['device'])} (same run, same machine)")
     print(f"{'implementation':36s} {'batch':>8s} {'plans/s':>12s} {'compile s':>10s} {'x ref':>9s}")

@@ -510,7 +510,7 @@ def run(args) -> int:
         results.append(res)
 
     rows = [summarize_method(r) for r in results]
-    from lapjax.commands.info import device_record
+    from lapjax.devices import device_record
 
     report = {"device": device_record(),
               "protocol": {"seeds": args.seeds, "eval_every": args.eval_every,

@@ -3,7 +3,7 @@
 One setting (``--preset``, default ``fast``), its runs (seeds) vmapped in one program,
 for ``--runs`` (default 1, 8, 32, 128) runs, each laid over the first ``k`` devices
 for every ``k`` in ``--devices`` (default 1, 2, 4) that the machine has: the runs axis
-is laid over a 1-D mesh exactly as ``lapjax sweep`` lays it (:mod:`lapjax.driver`: every
+is laid over a 1-D mesh exactly as ``lapjax sweep`` lays it (:mod:`lapjax.devices`: every
 leaf of the training state and hyperparameters split along the mesh's ``runs`` axis, the
 vmapped chunk run per device under ``shard_map``; on one device the plain jitted
 program), and a run count that the device count does not divide is padded with extra
@@ -84,12 +84,12 @@ def _ints(text: str | None, default, flag: str) -> list[int]:
 
 def _place(tree, mesh):
     """Every leaf's leading (runs) axis over the mesh's runs axis -- the layout
-    :func:`lapjax.driver.shard_runs` gives host data, here from device arrays (no host
+    :func:`lapjax.devices.shard_runs` gives host data, here from device arrays (no host
     round trip of the replay buffers)."""
     import jax
     from jax.sharding import NamedSharding, PartitionSpec
 
-    from lapjax.driver import RUNS_AXIS
+    from lapjax.devices import RUNS_AXIS
 
     return jax.device_put(tree, NamedSharding(mesh, PartitionSpec(RUNS_AXIS)))
 
@@ -101,15 +101,15 @@ def measure(settings: dict, runs_list: list[int], devices_list: list[int], iters
     import jax.numpy as jnp
     import numpy as np
 
-    from lapjax import driver, presets, training
+    from lapjax import devices, presets, training
 
     n_dev = jax.device_count()
     s = presets.apply_overrides(settings, {"warmup_steps": 0,
                                            "chunk_steps": iters * settings["num_envs"]})
-    meshes = {k: driver.run_mesh(jax.devices()[:k]) for k in devices_list if k <= n_dev}
+    meshes = {k: devices.run_mesh(jax.devices()[:k]) for k in devices_list if k <= n_dev}
     cases = [(n, k) for k in meshes for n in runs_list]
     skipped = [k for k in devices_list if k > n_dev]
-    n_max = max([driver.padded_count(n, meshes[k]) for n, k in cases], default=1)
+    n_max = max([devices.padded_count(n, meshes[k]) for n, k in cases], default=1)
     s_max = presets.apply_overrides(s, {"seeds": n_max})
     env, cfg, prog = training.program_for(s_max)
     runs_max = training.run_table(s_max, [{}])
@@ -125,7 +125,7 @@ def measure(settings: dict, runs_list: list[int], devices_list: list[int], iters
             continue
         t_case = time.perf_counter()
         mesh = meshes[k]
-        m = driver.padded_count(n, mesh)
+        m = devices.padded_count(n, mesh)
         take = lambda x: jnp.array(x[:m])  # noqa: E731 - a copy: the chunk donates its state
         if k == 1:  # one device: the plain jitted program, as lapjax sweep runs it there
             hp, state = jax.tree.map(take, hp_max), jax.tree.map(take, state_max)
@@ -134,8 +134,8 @@ def measure(settings: dict, runs_list: list[int], devices_list: list[int], iters
         else:  # the sweep driver's shard_map program over a mesh of the first k devices
             hp = _place(jax.tree.map(take, hp_max), mesh)
             state = _place(jax.tree.map(take, state_max), mesh)
-            chunk_fn = driver.sharded_program(prog.trainer, mesh).chunk
-            it = lambda i: driver.replicate(np.int32(i), mesh)  # noqa: E731
+            chunk_fn = devices.sharded_program(prog.trainer, mesh).chunk
+            it = lambda i: devices.replicate(np.int32(i), mesh)  # noqa: E731
         t0 = time.perf_counter()
         chunk = chunk_fn.lower(state, hp, it(0)).compile()
         compile_s = time.perf_counter() - t0
@@ -179,7 +179,7 @@ def format_row(r: dict) -> str:
 
 
 def format_table(res: dict) -> str:
-    from lapjax.commands.info import device_label
+    from lapjax.devices import device_label
 
     lines = [f"sweep benchmark on {device_label(res['device'])}: hidden {tuple(res['preset_hidden'])}, "
              f"{res['num_envs']} envs and batch {res['batch_size']} per run"
@@ -218,7 +218,7 @@ def run(args: argparse.Namespace) -> int:
     import jax
 
     from lapjax import presets
-    from lapjax.commands.info import device_record
+    from lapjax.devices import device_record
 
     runs_list = _ints(args.runs, SMALL_RUNS if args.small else RUNS, "--runs")
     devices_list = _ints(args.devices, SMALL_DEVICES if args.small else DEVICES, "--devices")

@@ -14,81 +14,13 @@ the ``XLA_FLAGS`` / ``JAX_*`` environment in force.
 from __future__ import annotations
 
 import argparse
-import os
 
 from lapjax import jsonout
+from lapjax.devices import collect
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print JSON")
-
-
-def _version(dist: str) -> str | None:
-    from importlib import metadata
-
-    try:
-        return metadata.version(dist)
-    except metadata.PackageNotFoundError:
-        return None
-
-
-def collect() -> dict:
-    """The machine facts as a JSON-ready dict (imports JAX; safe to call anywhere)."""
-    import jax
-
-    import lapjax
-
-    devices = []
-    for d in jax.devices():
-        row = {"id": d.id, "platform": d.platform, "kind": d.device_kind,
-               "process_index": d.process_index}
-        try:
-            stats = d.memory_stats() or {}
-        except Exception:  # noqa: BLE001 - backends without memory stats (CPU) raise or return None
-            stats = {}
-        if "bytes_limit" in stats:
-            row["memory_bytes"] = int(stats["bytes_limit"])
-        devices.append(row)
-    return {
-        "versions": {"lapjax": lapjax.__version__, "python": os.sys.version.split()[0],
-                     **{k: _version(k) for k in ("jax", "jaxlib", "brax", "flax", "optax",
-                                                 "orbax-checkpoint", "numpy")}},
-        "backend": jax.default_backend(),
-        "device_count": jax.device_count(),
-        "local_device_count": jax.local_device_count(),
-        "devices": devices,
-        "process_count": jax.process_count(),
-        "process_index": jax.process_index(),
-        "matmul_precision": matmul_precision(),
-        "env": {k: v for k, v in sorted(os.environ.items())
-                if k == "XLA_FLAGS" or k.startswith("JAX_")},
-    }
-
-
-def matmul_precision() -> str:
-    """The default matmul precision in force: "default", "high", "highest" (or another
-    value of ``jax_default_matmul_precision``); "default" when none was set."""
-    import jax
-
-    return str(jax.config.jax_default_matmul_precision or "default")
-
-
-def device_record() -> dict:
-    """The short device record every benchmark JSON and summary.json carries: backend,
-    device kind and count, process count, and the matmul precision the numbers used."""
-    import jax
-
-    d = jax.devices()[0]
-    return {"backend": jax.default_backend(), "kind": d.device_kind,
-            "count": jax.device_count(), "process_count": jax.process_count(),
-            "matmul_precision": matmul_precision()}
-
-
-def device_label(rec: dict) -> str:
-    """One line for a table heading, e.g. ``gpu: 1 x NVIDIA H100 80GB HBM3, matmul highest``."""
-    procs = f", {rec['process_count']} processes" if rec.get("process_count", 1) > 1 else ""
-    return (f"{rec['backend']}: {rec['count']} x {rec['kind']}{procs}, "
-            f"matmul precision {rec.get('matmul_precision', 'default')}")
 
 
 def run(args) -> int:

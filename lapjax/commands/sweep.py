@@ -93,14 +93,14 @@ def run(args) -> int:
         return sweep_report.run(opts)
     from pathlib import Path
 
-    from lapjax import driver, tracking
+    from lapjax import devices, driver, tracking
 
     if Path(opts.out).exists() and not Path(opts.out).is_dir():
         raise InputError(f"--out: got {opts.out!r}, allowed a sweep directory (it is a file)")
     tracking.check(opts.log)  # a missing package: exit 2 before anything runs
 
     # before anything touches a device (the sweep file's validation may)
-    driver.distributed_init(opts.coordinator, opts.num_processes, opts.process_id)
+    devices.distributed_init(opts.coordinator, opts.num_processes, opts.process_id)
     _apply_precision(opts.matmul_precision)
     from lapjax import sweep
 
