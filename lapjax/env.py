@@ -47,6 +47,7 @@ constructor arguments; everything tunable is an :class:`EnvParams` pytree leaf, 
 
 from __future__ import annotations
 
+import copy
 import math
 
 import jax
@@ -181,6 +182,17 @@ class LaparoscopeEnv(Env):
         self.curve = curve
         self.max_lesion_tries = int(max_lesion_tries)
         self.params = EnvParams.create() if params is None else params
+
+    def with_episode_length(self, episode_length: int | None) -> "LaparoscopeEnv":
+        """The same env (descriptor, reward, params, planner) with another step limit:
+        training may truncate its episodes earlier than the evaluation horizon."""
+        if episode_length == self.episode_length:
+            return self
+        if episode_length is not None and (not isinstance(episode_length, int) or episode_length < 1):
+            raise InputError(f"episode_length: got {episode_length!r}, allowed a positive int or None")
+        env = copy.copy(self)
+        env.episode_length = episode_length
+        return env
 
     # ------------------------------------------------------------------ brax API
     @property

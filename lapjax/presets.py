@@ -150,7 +150,7 @@ STATIC = {
     "init", "td3", "policy_delay", "layer_norm", "action_smoothing", "exploration", "num_envs",
     "batch_size", "buffer_size", "replay", "updates_per_iter", "update_every", "warmup_steps",
     "task_pool", "total_steps", "chunk_steps", "seeds", "seed_offset", "eval_n", "eval_every",
-    "lesion_seed", "eval_actor", "n_step", "run_block",
+    "lesion_seed", "eval_actor", "n_step", "run_block", "train_episode_length",
 }
 NUMERIC = {
     "actor_lr", "critic_lr", "tau", "gamma", "critic_l1", "critic_l2", "actor_l2",
@@ -163,7 +163,7 @@ _INT_MIN1 = {"episode_length", "num_envs", "batch_size", "buffer_size", "updates
              "update_every", "total_steps", "chunk_steps", "seeds", "eval_n", "eval_every",
              "policy_delay", "n_step"}
 _INT_MIN0 = {"action_layer", "warmup_steps", "task_pool", "lesion_seed", "seed_offset",
-             "run_block"}
+             "run_block", "train_episode_length"}
 _BOOL = {"batch_norm", "td3", "layer_norm", "action_smoothing"}
 _CHOICES = {"init": ("paper", "lecun"), "exploration": ("eps", "gaussian", "ou"),
             "replay": ("brax", "ring", "her"), "eval_actor": ("online", "target")}
@@ -177,7 +177,7 @@ _POSITIVE_UNIT = {"ou_theta"}
 # keys a setting may leave out, at the value they have then (added after results were
 # recorded without them); canonical() drops them at that value, so a setting compares
 # equal to the same setting recorded before the key existed
-OPTIONAL_DEFAULTS = {"n_step": 1, "run_block": 0}
+OPTIONAL_DEFAULTS = {"n_step": 1, "run_block": 0, "train_episode_length": 0}
 
 
 def canonical(s: dict) -> dict:
@@ -313,18 +313,27 @@ def validate(s: dict) -> dict:
         raise InputError(f"n_step: got {n_step} with replay {s.get('replay')!r}, allowed 1 "
                          "unless replay = her (n-step returns need each episode stored in "
                          "time order)")
-    if n_step > s.get("episode_length", 600):
+    ep = s.get("episode_length", 600)
+    train_ep = s.get("train_episode_length", 0)
+    if isinstance(train_ep, int) and isinstance(ep, int) and train_ep > ep:
+        raise InputError(f"train_episode_length: got {train_ep}, allowed 0 (= episode_length) "
+                         f"or 1 .. episode_length ({ep}): training may truncate earlier than "
+                         "evaluation, not later")
+    train_ep = train_ep or ep
+    if n_step > train_ep:
         raise InputError(f"n_step: got {n_step}, allowed 1 .. episode_length "
-                         f"({s.get('episode_length', 600)})")
+                         f"({train_ep})" if train_ep == ep else
+                         f"n_step: got {n_step}, allowed 1 .. train_episode_length ({train_ep})")
     if s.get("replay") == "her":
         hold = s.get("env.hold_steps", 1)
         if any(h != 1 for h in (hold if isinstance(hold, (list, tuple)) else [hold])):
             raise InputError(f"env.hold_steps: got {hold}, allowed 1 with replay 'her' (it "
                              "relabels exactly only with hold_steps = 1)")
-        need = (2 * s.get("episode_length", 600) + 1) * s.get("num_envs", 1)
+        need = (2 * train_ep + 1) * s.get("num_envs", 1)
+        name = "episode_length" if train_ep == ep else "train_episode_length"
         if s.get("buffer_size", need) < need:
             raise InputError(f"buffer_size: got {s['buffer_size']}, allowed >= (2 * "
-                             f"episode_length + 1) * num_envs = {need} with replay 'her'")
+                             f"{name} + 1) * num_envs = {need} with replay 'her'")
     if s.get("buffer_size", 1) < s.get("num_envs", 1):
         raise InputError(f"buffer_size: got {s['buffer_size']}, allowed >= num_envs ({s['num_envs']})")
     _check_ranges(s)

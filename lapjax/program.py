@@ -413,8 +413,12 @@ def make_train(config: TrainConfig, env) -> Trainer:
 
     def evaluate(actor_vars: PyTree, hp: HParams, lesion_keys: Array,
                  episode_length: int) -> EvalOut:
-        """Deterministic policy (BN eval mode, no noise) from each lesion key's reset."""
-        return evaluate_policy(env, hp.env, lambda s: agent.policy(actor_vars, s.obs),
+        """Deterministic policy (BN eval mode, no noise) from each lesion key's reset, for
+        ``episode_length`` steps (the evaluation horizon, also where training truncates
+        its episodes earlier: ``train_episode_length``)."""
+        ev_env = env.with_episode_length(episode_length) if hasattr(
+            env, "with_episode_length") and env.episode_length is not None else env
+        return evaluate_policy(ev_env, hp.env, lambda s: agent.policy(actor_vars, s.obs),
                                lesion_keys, episode_length, get_min_steps)
 
     return Trainer(init, chunk, evaluate, agent, cfg)
@@ -429,12 +433,19 @@ def replace_config(cfg: TrainConfig, **kw) -> TrainConfig:
 # nothing traced); the programs themselves are the pure functions above.
 
 
+def train_episode_length(settings: dict) -> int:
+    """Where training truncates its episodes: ``train_episode_length``, or the evaluation
+    horizon ``episode_length`` when it is 0 (the default)."""
+    return int(settings.get("train_episode_length", 0) or settings["episode_length"])
+
+
 def build_env(settings: dict):
-    """LaparoscopeEnv from a setting's static env keys."""
+    """LaparoscopeEnv from a setting's static env keys; its step limit is the training
+    one (:func:`train_episode_length`), evaluation runs ``episode_length`` steps."""
     from lapjax.env import LaparoscopeEnv
 
     return LaparoscopeEnv(descriptor=settings["descriptor"], reward=settings["reward"],
-                          episode_length=int(settings["episode_length"]))
+                          episode_length=train_episode_length(settings))
 
 
 class Budget(NamedTuple):
@@ -617,7 +628,7 @@ def program_for(settings: dict):
     cfg = build_config(settings)
     # the chunk program does not depend on the budget (number of chunks)
     env, prog = _cached_program(replace_config(cfg, n_chunks=1), settings["descriptor"],
-                                settings["reward"], int(settings["episode_length"]))
+                                settings["reward"], train_episode_length(settings))
     return env, cfg, prog
 
 
@@ -627,7 +638,7 @@ def chunk_program(settings: dict, iters: int):
     like :func:`program_for`, so each length is compiled once per process."""
     cfg = replace_config(build_config(settings), n_chunks=1, chunk_iters=iters)
     return _cached_program(cfg, settings["descriptor"], settings["reward"],
-                           int(settings["episode_length"]))[1].chunk
+                           train_episode_length(settings))[1].chunk
 
 
 def chunk_trainer(settings: dict, iters: int) -> Trainer:
@@ -635,7 +646,7 @@ def chunk_trainer(settings: dict, iters: int) -> Trainer:
     drivers that wrap the unjitted functions themselves (the sharded driver)."""
     cfg = replace_config(build_config(settings), n_chunks=1, chunk_iters=iters)
     return _cached_program(cfg, settings["descriptor"], settings["reward"],
-                           int(settings["episode_length"]))[1].trainer
+                           train_episode_length(settings))[1].trainer
 
 
 def updates_at(settings: dict, env_steps: int) -> int:

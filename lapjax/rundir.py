@@ -114,4 +114,5 @@ def load_run_policy(run_dir, run: int = 0):
             return agent.policy(actor, obs[None])[0]
         return agent.policy(actor, obs)
 
-    return env, policy
+    # the evaluation horizon, also where training truncated earlier (train_episode_length)
+    return env.with_episode_length(int(settings["episode_length"])), policy

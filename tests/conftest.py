@@ -15,7 +15,7 @@ _LONGEST_FIRST = [
     "test_bench_sample_efficiency.py", "test_gpu_script.py", "test_notebooks.py",
     "test_checkpoint.py", "test_signals.py", "test_sweep.py", "test_sweep_multiprocess.py",
     "test_json_output.py", "test_batch_invariance.py", "test_resume_families.py",
-    "test_tracking.py", "test_readme.py",
+    "test_tracking.py", "test_readme.py", "test_diverge.py", "test_train_horizon.py",
 ]
 
 
