@@ -253,7 +253,7 @@ CASES = [
       for flag in ("--steps", "--loop-envs", "--numpy-max", "--repeats")],
     (["bench", "learner", "--seeds", "0"], "--seeds: got '0', allowed comma-separated integers >= 1"),
     (["bench", "learner", "--networks", "nope"],
-     "--networks: got 'nope', allowed a comma-separated subset of paper,fast"),
+     "--networks: got 'nope', allowed a comma-separated subset of paper,fast,efficient"),
     (["bench", "learner", "--iters", "0"], "--iters: got 0, allowed >= 1"),
     (["bench", "learner", "--time-limit", "0"], "--time-limit: got 0.0, allowed > 0"),
     (["bench", "sweep", "--runs", "0"], "--runs: got '0', allowed comma-separated integers >= 1"),

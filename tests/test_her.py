@@ -243,3 +243,33 @@ def test_nstep_needs_her_replay():
         presets.apply_overrides(presets.preset("fast"), {"n_step": 3})
     s = presets.apply_overrides(presets.preset("efficient"), {"n_step": 3})
     assert s["n_step"] == 3
+
+
+@pytest.mark.parametrize("window,ends_p,steps", [(7, 0.3, 50), (7, 0.0, 23), (16, 0.1, 200)])
+def test_later_steps_is_the_count_of_the_same_episode_ahead(window, ends_p, steps):
+    """The binary search over the ring against a direct count (NumPy) of the slots after
+    each slot that hold the same episode, for every slot and env, through ring wrap-around,
+    episodes cut at the window length and unfilled slots."""
+    n_env = 3
+    dummy = her.HERRow(mech=jnp.zeros((1,)), action=jnp.zeros((1,)))
+    replay = her.HERReplay((2 * window + 3) * n_env, n_env, dummy, 1, 4, window)
+    st = replay.init(jax.random.PRNGKey(0))
+    rng = np.random.default_rng(window + steps)
+    run = np.zeros(n_env, int)
+    insert = jax.jit(replay.insert)
+    for _ in range(steps):
+        run += 1
+        done = (rng.random(n_env) < ends_p) | (run >= window)  # a time limit at the window
+        st = insert(st, her.HERRow(jnp.zeros((n_env, 1)), jnp.zeros((n_env, 1))),
+                    jnp.zeros((n_env, 1)), jnp.asarray(done, jnp.float32))
+        run[done] = 0
+    ep = np.asarray(st.ep_id)
+    slots = replay.slots
+    slot, env = np.meshgrid(np.arange(slots), np.arange(n_env), indexing="ij")
+    slot, env = slot.ravel(), env.ravel()
+    own = ep[slot, env]
+    ref = np.array([sum(ep[(s + j) % slots, e] == o for j in range(1, window + 1))
+                    for s, e, o in zip(slot, env, own)])
+    got = replay._later_steps(st.ep_id, jnp.asarray(slot), jnp.asarray(env), jnp.asarray(own))
+    filled = own >= 0
+    np.testing.assert_array_equal(np.asarray(got)[filled], ref[filled])

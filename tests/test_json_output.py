@@ -91,7 +91,7 @@ def test_bench_learner_json():
     d = _json_stdout("bench", "learner", "--small", "--seeds", "1", "--iters", "1",
                      "--matmul-precision", "high", "--json",
                      env_extra={"JAX_DISABLE_MOST_OPTIMIZATIONS": "1"})  # JSON, not speed
-    assert {c["network"] for c in d["cases"]} == {"paper", "fast"} and d["replay_insert"]
+    assert {c["network"] for c in d["cases"]} == {"paper", "fast", "efficient"} and d["replay_insert"]
     assert all(c["env_steps_per_s"] > 0 and c["updates_per_s"] > 0 for c in d["cases"])
     assert d["skipped_for_time"] == []
     _assert_device_record(d, "high")

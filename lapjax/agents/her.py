@@ -122,8 +122,7 @@ class HERReplay:
         slot = jax.random.randint(k_slot, (b,), 0, jnp.maximum(state.filled, 1))
         env = jax.random.randint(k_env, (b,), 0, self.num_envs)
         own = state.ep_id[slot, env]
-        ahead = (slot[:, None] + jnp.arange(1, self.window + 1)[None]) % self.slots
-        later = jnp.sum(state.ep_id[ahead, env[:, None]] == own[:, None], axis=1)
+        later = self._later_steps(state.ep_id, slot, env, own)
         off = jnp.floor(jax.random.uniform(k_off, (b,)) * (later + 1)).astype(jnp.int32)
         goal_slot = (slot + jnp.minimum(off, later)) % self.slots
         rows = jax.vmap(self._unflatten)(state.data[slot, env])
@@ -131,6 +130,21 @@ class HERReplay:
                            relabeled=jax.random.uniform(k_rel, (b,)) < her_ratio,
                            slot=slot, env=env, goal_slot=goal_slot)
         return state.replace(key=key), sample
+
+    def _later_steps(self, ep_id: Array, slot: Array, env: Array, own: Array) -> Array:
+        """How many slots after ``slot`` hold the same episode of ``env``.
+
+        An episode's steps are consecutive slots (it is at most ``window`` steps long and
+        the ring holds more than twice that), so ``ep_id[slot + j] == own`` holds exactly
+        for ``j = 1 .. later``: a binary search finds ``later`` with ``ceil(log2(window +
+        1))`` gathers per row instead of counting the matches over the whole window (the
+        same number, 5.6x faster: docs/results/cheap_learning.md)."""
+        lo = jnp.zeros_like(slot)
+        for k in reversed(range(max(1, int(self.window).bit_length()))):
+            cand = lo + (1 << k)
+            hit = (cand <= self.window) & (ep_id[(slot + cand) % self.slots, env] == own)
+            lo = jnp.where(hit, cand, lo)
+        return lo
 
     def size(self, state: HERState) -> Array:
         return state.filled * self.num_envs

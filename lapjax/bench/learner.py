@@ -1,7 +1,8 @@
 """``lapjax bench learner``: env steps/s and gradient updates/s of one vmapped chunk.
 
-For the paper network (900-900-60, BN, batch 16, 1 env per seed) and the fast one
-(the ``fast`` preset's network, batch and env count), for several vmapped seed counts,
+For the paper network (900-900-60, BN, batch 16, 1 env per seed), the fast one (the
+``fast`` preset's network, batch and env count) and the efficient one (128x128 LayerNorm
+critics, hindsight replay, 3-step returns, 32 updates per vector step), for several vmapped seed counts,
 in one run on one machine: compile once per (network, seeds), run one warm-up chunk,
 then time ``--iters`` iterations (every iteration: one env step of every env of every
 seed and ``updates_per_iter`` updates per seed).  Also times the two replay buffers'
@@ -10,8 +11,8 @@ insert under vmap (the measurement behind the fast preset's ``replay = "ring"``)
 Seed counts (``--seeds``): 1, 8, 32 on a CPU; 1, 8, 32, 128, 512, 1024 on an
 accelerator (:func:`default_seeds`).  A case that runs out of device memory is recorded
 with its error instead of ending the benchmark; ``--time-limit S`` skips (and lists) the
-cases that would run past S seconds, so a prepared script stays inside its time slice.  ``--small`` shrinks both networks and
-buffers (32-32-8 / 32-32, buffer 4096) so the whole benchmark runs in seconds (tests).
+cases that would run past S seconds, so a prepared script stays inside its time slice.  ``--small`` shrinks the networks and
+buffers (32-32-8 / 32-32, buffer 4096; 20,000 for hindsight replay) so the whole benchmark runs in seconds (tests).
 """
 
 from __future__ import annotations
@@ -25,9 +26,11 @@ from lapjax.errors import InputError
 
 CPU_SEEDS = (1, 8, 32)
 ACCELERATOR_SEEDS = (1, 8, 32, 128, 512, 1024)
-NETWORKS = ("paper", "fast")
+NETWORKS = ("paper", "fast", "efficient")
 SMALL = {"paper": {"hidden": (32, 32, 8), "buffer_size": 4096},
-         "fast": {"hidden": (32, 32), "buffer_size": 4096, "task_pool": 16}}
+         "fast": {"hidden": (32, 32), "buffer_size": 4096, "task_pool": 16},
+         # replay "her" keeps (2 * episode_length + 1) * num_envs = 19,216 rows at least
+         "efficient": {"hidden": (32, 32), "buffer_size": 20_000, "task_pool": 16}}
 
 
 def default_seeds(backend: str) -> tuple[int, ...]:
@@ -39,7 +42,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", default=None,
                    help="comma-separated vmapped seed counts (default 1,8,32 on a CPU, "
                         "1,8,32,128,512,1024 on an accelerator)")
-    p.add_argument("--networks", default=",".join(NETWORKS), help="paper,fast (default both)")
+    p.add_argument("--networks", default=",".join(NETWORKS),
+                   help="paper,fast,efficient (default all three)")
     p.add_argument("--iters", type=int, default=20, help="timed iterations per case")
     p.add_argument("--time-limit", type=float, default=None, metavar="S",
                    help="skip the remaining cases once S seconds would be passed (a case is "
