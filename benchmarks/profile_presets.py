@@ -30,7 +30,8 @@ import numpy as np
 
 from lapjax import presets
 from lapjax.evaluation import eval_keys
-from lapjax.program import budget, build_hparams, chunk_program, program_for, run_keys, updates_at
+from lapjax.program import (budget, build_hparams, chunk_program, policy_params, program_for,
+                            run_keys, updates_at)
 
 
 def _time(f, *args, reps=3):
@@ -43,7 +44,7 @@ def _time(f, *args, reps=3):
 
 
 def chunk_cost(s: dict, iters: int, start_iter: int) -> dict:
-    env, cfg, prog = program_for(s)
+    env, _, prog = program_for(s)
     runs = [{"seed": 0, "run": 0}]
     hp = build_hparams(s, env, runs)
     state = prog.init(run_keys(runs), hp)
@@ -59,8 +60,8 @@ def chunk_cost(s: dict, iters: int, start_iter: int) -> dict:
         return out
 
     call()
-    return {"compile_s": compile_s, "chunk_s": _time(call), "iters": iters,
-            "state": box["st"], "prog": prog, "hp": hp, "env": env}
+    return {"compile_s": compile_s, "chunk_s": _time(call), "state": box["st"], "prog": prog,
+            "hp": hp}
 
 
 def main(argv=None):
@@ -94,8 +95,6 @@ def main(argv=None):
         print(name, res[name], flush=True)
     # evaluation of eval_n lesions, the preset's horizon, from the warmed-up state
     prog, hp = kept["prog"], kept["hp"]
-    from lapjax.program import policy_params
-
     ek = eval_keys(base["lesion_seed"], base["eval_n"])
     ep = int(base["episode_length"])
     t0 = time.perf_counter()
@@ -115,7 +114,8 @@ def main(argv=None):
         d = (res["full"]["per_iter_ms"] - res["1-step"]["per_iter_ms"]) / base["updates_per_iter"]
         parts["n-step recompute (in updates)"] = upd * d / 1e3
     if "ring" in res:
-        d = (res["1-step"]["per_iter_ms"] - res["ring"]["per_iter_ms"]) / base["updates_per_iter"]
+        her = res["1-step" if "1-step" in res else "full"]  # one-step hindsight replay
+        d = (her["per_iter_ms"] - res["ring"]["per_iter_ms"]) / base["updates_per_iter"]
         parts["hindsight sampling (in updates)"] = upd * d / 1e3
     n_eval = len(range(base["eval_every"], base["total_steps"] + 1, base["eval_every"])) or 1
     parts["evaluation (worst case)"] = n_eval * res["eval"]["eval_s"]

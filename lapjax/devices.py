@@ -39,8 +39,6 @@ def _version(dist: str) -> str | None:
 
 def collect() -> dict:
     """The machine facts as a JSON-ready dict (imports JAX; safe to call anywhere)."""
-    import jax
-
     import lapjax
 
     devices = []
@@ -73,16 +71,12 @@ def collect() -> dict:
 def matmul_precision() -> str:
     """The default matmul precision in force: "default", "high", "highest" (or another
     value of ``jax_default_matmul_precision``); "default" when none was set."""
-    import jax
-
     return str(jax.config.jax_default_matmul_precision or "default")
 
 
 def device_record() -> dict:
     """The short device record every benchmark JSON and summary.json carries: backend,
     device kind and count, process count, and the matmul precision the numbers used."""
-    import jax
-
     d = jax.devices()[0]
     return {"backend": jax.default_backend(), "kind": d.device_kind,
             "count": jax.device_count(), "process_count": jax.process_count(),

@@ -320,20 +320,18 @@ def validate(s: dict) -> dict:
                          f"or 1 .. episode_length ({ep}): training may truncate earlier than "
                          "evaluation, not later")
     train_ep = train_ep or ep
+    train_key = "episode_length" if train_ep == ep else "train_episode_length"
     if n_step > train_ep:
-        raise InputError(f"n_step: got {n_step}, allowed 1 .. episode_length "
-                         f"({train_ep})" if train_ep == ep else
-                         f"n_step: got {n_step}, allowed 1 .. train_episode_length ({train_ep})")
+        raise InputError(f"n_step: got {n_step}, allowed 1 .. {train_key} ({train_ep})")
     if s.get("replay") == "her":
         hold = s.get("env.hold_steps", 1)
         if any(h != 1 for h in (hold if isinstance(hold, (list, tuple)) else [hold])):
             raise InputError(f"env.hold_steps: got {hold}, allowed 1 with replay 'her' (it "
                              "relabels exactly only with hold_steps = 1)")
         need = (2 * train_ep + 1) * s.get("num_envs", 1)
-        name = "episode_length" if train_ep == ep else "train_episode_length"
         if s.get("buffer_size", need) < need:
             raise InputError(f"buffer_size: got {s['buffer_size']}, allowed >= (2 * "
-                             f"{name} + 1) * num_envs = {need} with replay 'her'")
+                             f"{train_key} + 1) * num_envs = {need} with replay 'her'")
     if s.get("buffer_size", 1) < s.get("num_envs", 1):
         raise InputError(f"buffer_size: got {s['buffer_size']}, allowed >= num_envs ({s['num_envs']})")
     _check_ranges(s)
