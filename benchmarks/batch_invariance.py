@@ -4,7 +4,7 @@
 
 Each ``RUNS:DEVICES`` argument trains ``RUNS`` seeds for one 2,048-step chunk of the preset
 (warm-up 1,024): ``DEVICES`` 0 is the plain jitted program of one device, otherwise
-:func:`lapjax.devices.sharded_program` over that many devices.  Equal hashes = the same
+:func:`lapjax.runs.devices.sharded_program` over that many devices.  Equal hashes = the same
 bits (docs/results/batch_invariance.md).  Add ``--set run_block=N`` style overrides as a
 JSON object in ``LAPJAX_OVERRIDES`` (e.g. ``'{"run_block": 4}'``).
 """
@@ -18,7 +18,8 @@ import time
 import jax
 import numpy as np
 
-from lapjax import devices, presets, program
+from lapjax.runs import devices
+from lapjax.train import presets, program
 
 
 def main(preset: str, layouts: list[tuple[int, int]]) -> None:

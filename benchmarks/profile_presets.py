@@ -28,9 +28,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lapjax import presets
-from lapjax.evaluation import eval_keys
-from lapjax.program import (budget, build_hparams, chunk_program, policy_params, program_for,
+from lapjax.train import presets
+from lapjax.train.evaluation import eval_keys
+from lapjax.train.program import (budget, build_hparams, chunk_program, policy_params, program_for,
                             run_keys, updates_at)
 
 

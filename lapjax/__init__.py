@@ -8,7 +8,7 @@ Public API (lazy: importing :mod:`lapjax` does not import brax or the learner):
 
 With gymnasium installed, ``import lapjax`` also registers the gymnasium ids
 ``"lapjax/Laparoscope-v0"`` and ``"lapjax/LaparoscopeGoal-v0"`` (lazily: when gymnasium is
-imported; :mod:`lapjax._gymreg`).
+imported; :mod:`lapjax.env._gymreg`).
 """
 
 from __future__ import annotations
@@ -18,20 +18,20 @@ import importlib
 __version__ = "0.1.0"
 
 _EXPORTS = {
-    "PlannerParams": "lapjax.planner",
-    "Plan": "lapjax.planner",
-    "Reason": "lapjax.planner",
-    "plan": "lapjax.planner",
-    "validate": "lapjax.planner",
-    "LaparoscopeEnv": "lapjax.env",
-    "EnvParams": "lapjax.env",
-    "make_train": "lapjax.program",
-    "TrainConfig": "lapjax.program",
+    "PlannerParams": "lapjax.model.planner",
+    "Plan": "lapjax.model.planner",
+    "Reason": "lapjax.model.planner",
+    "plan": "lapjax.model.planner",
+    "validate": "lapjax.model.planner",
+    "LaparoscopeEnv": "lapjax.env.laparoscope",
+    "EnvParams": "lapjax.env.laparoscope",
+    "make_train": "lapjax.train.program",
+    "TrainConfig": "lapjax.train.program",
 }
 
 __all__ = sorted(_EXPORTS) + ["__version__"]
 
-from lapjax import _gymreg  # noqa: E402  (imports neither gymnasium nor JAX)
+from lapjax.env import _gymreg  # noqa: E402  (imports neither gymnasium nor JAX)
 
 _gymreg.install()
 

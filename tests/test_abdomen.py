@@ -9,7 +9,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy.integrate import quad
 
-from lapjax.abdomen import gas_volume, inside_abdomen, solve_c_p, wall_height, wall_value
+from lapjax.model.abdomen import gas_volume, inside_abdomen, solve_c_p, wall_height, wall_value
 
 patients = st.tuples(
     st.floats(0.10, 0.22), st.floats(0.10, 0.22), st.floats(0.03, 0.16), st.floats(5e-4, 6e-3)

@@ -298,7 +298,8 @@ class Accepted(Exception):
 def _no_real_work(monkeypatch, request):
     if request.node.get_closest_marker("real_driver"):  # the check lives in the driver
         return
-    from lapjax import driver, render, sweep, training
+    from lapjax.runs import driver, sweep
+    from lapjax.env import render
     from lapjax.bench import env as bench_env
     from lapjax.bench import learner as bench_learner
     from lapjax.bench import planner as bench_planner
@@ -308,7 +309,6 @@ def _no_real_work(monkeypatch, request):
     def refuse(*a, **k):
         raise Accepted("the bad input was accepted")
 
-    monkeypatch.setattr(training, "run_training", refuse)
     monkeypatch.setattr(driver, "run_training", refuse)
     monkeypatch.setattr(sweep, "run_sweep", refuse)
     monkeypatch.setattr(render, "save_episode_gif", refuse)
@@ -363,7 +363,7 @@ def test_bad_input_in_a_fresh_process_has_no_traceback(tmp_path):
 
 def test_good_env_values_are_accepted():
     """The range rules do not refuse sensible settings (the defaults' neighbours)."""
-    from lapjax import presets
+    from lapjax.train import presets
 
     for good in ({"env.lesion_high": 0.07}, {"env.lesion_low": 0.0}, {"env.hold_steps": 50},
                  {"env.max_step": 0.1}, {"seed_offset": 2**32 - 1, "seeds": 1},

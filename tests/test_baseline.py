@@ -4,8 +4,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lapjax.baseline import evaluate_ik, ik_action, rollout
-from lapjax.env import LaparoscopeEnv, task_from_points
+from lapjax.model.baseline import evaluate_ik, ik_action, rollout
+from lapjax.env.laparoscope import LaparoscopeEnv, task_from_points
 
 
 def test_ik_baseline_completes_1000_random_episodes_under_default_limits():

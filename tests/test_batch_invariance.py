@@ -1,7 +1,7 @@
 """A run's numbers depend on its seed and settings only: the same seed trained alone, as
 one of six runs, and as one of six runs over four devices writes the same bytes in
 ``metrics.csv`` and ``eval.csv`` (the runs go through one fixed-width computation,
-:func:`lapjax.program.over_runs`).  ``fast``: alone == six runs on one device == six
+:func:`lapjax.train.program.over_runs`).  ``fast``: alone == six runs on one device == six
 runs on four; ``efficient``: alone == six runs on four.  At the ``fast`` and ``efficient`` network sizes, in
 one process with four CPU devices (a fresh one: the device count is fixed at start)."""
 
@@ -15,8 +15,9 @@ import pytest
 SCRIPT = textwrap.dedent("""
     import csv, io, sys, tempfile
     import jax
-    from lapjax import presets, training
-    from lapjax.devices import run_mesh
+    from lapjax.train import presets
+    from lapjax.runs import driver
+    from lapjax.runs.devices import run_mesh
 
     preset = sys.argv[1]
     base = presets.apply_overrides(presets.preset(preset), {
@@ -33,7 +34,7 @@ SCRIPT = textwrap.dedent("""
     def train(seeds, offset, mesh):
         d = tempfile.mkdtemp()
         s = presets.apply_overrides(base, {"seeds": seeds, "seed_offset": offset})
-        training.run_training(s, {}, d, progress=False, plot=False, mesh=mesh)
+        driver.run_training(s, {}, d, progress=False, plot=False, mesh=mesh)
         return {n: rows(d, n) for n in ("metrics.csv", "eval.csv")}
 
     # six runs on four devices (padded to 8, two per device); for fast also on one device

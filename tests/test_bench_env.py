@@ -9,7 +9,7 @@ import pytest
 
 from lapjax.bench import env as bench_env
 from lapjax.cli import main
-from lapjax.env import LaparoscopeEnv
+from lapjax.env.laparoscope import LaparoscopeEnv
 
 
 def test_numpy_implementations_equal_the_jax_step():

@@ -93,7 +93,7 @@ def test_smoke_curves_count_env_steps_and_updates(smoke):
         assert all(0.0 <= float(r["success_rate"]) <= 1.0 for r in cur)
     # the efficient preset's counts: num_envs env steps and updates_per_iter updates per
     # vector step once past the warm-up (se.SMOKE's warmup_steps); the budget is exact
-    from lapjax import presets
+    from lapjax.train import presets
 
     p = presets.preset("efficient")
     n_env, upi, warm = p["num_envs"], p["updates_per_iter"], se.SMOKE["warmup_steps"]

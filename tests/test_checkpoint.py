@@ -6,7 +6,9 @@ import shutil
 
 import pytest
 
-from lapjax import checkpoint, jsonout, training
+from lapjax.runs import checkpoint, driver, rundir
+from lapjax import jsonout
+from lapjax.train import program
 import golden
 from tiny_run import TINY, tiny_settings
 
@@ -27,19 +29,19 @@ def _strip(summary):
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory):
     out = tmp_path_factory.mktemp("full")
-    summary = training.run_training(_settings(), {}, out, progress=False, plot=False)
+    summary = driver.run_training(_settings(), {}, out, progress=False, plot=False)
     return out, summary
 
 
 def _kill_after_first_chunk_and_resume(settings: dict, out) -> dict:
     """Train ``settings`` into ``out`` for one chunk only (a killed process), then
     ``resume=True`` to the end; returns the resumed run's summary."""
-    training.run_training(settings, {}, out, progress=False, max_chunks=1, plot=False)
+    driver.run_training(settings, {}, out, progress=False, max_chunks=1, plot=False)
     # a killed process may have written rows after its last checkpoint
     with open(out / "metrics.csv", "a") as fh:
         fh.write("0,0,999,999,1.0,1,1\n")
     assert checkpoint.latest_step(out) == 0
-    return training.run_training(settings, {}, out, resume=True, progress=False, plot=False)
+    return driver.run_training(settings, {}, out, resume=True, progress=False, plot=False)
 
 
 def _assert_same_bytes(out, full) -> None:
@@ -76,7 +78,7 @@ def test_resume_with_other_settings_is_refused(uninterrupted, tmp_path):
     out = tmp_path / "copy"
     shutil.copytree(full, out)
     with pytest.raises(checkpoint.CheckpointError, match="different settings.*hidden"):
-        training.run_training(_settings(hidden=(8, 8)), {}, out, resume=True, progress=False)
+        driver.run_training(_settings(hidden=(8, 8)), {}, out, resume=True, progress=False)
 
 
 def test_mismatched_checkpoint_shape_is_clear(uninterrupted, tmp_path):
@@ -87,7 +89,7 @@ def test_mismatched_checkpoint_shape_is_clear(uninterrupted, tmp_path):
     rec["settings"]["hidden"] = [8, 8]
     (out / "run.json").write_text(json.dumps(rec))
     with pytest.raises(checkpoint.CheckpointError, match="does not match"):
-        training.load_run(out)
+        rundir.load_run(out)
 
 
 def test_corrupt_checkpoint_is_clear(uninterrupted, tmp_path):
@@ -99,9 +101,9 @@ def test_corrupt_checkpoint_is_clear(uninterrupted, tmp_path):
         if f.is_file():
             f.write_bytes(b"garbage")
     with pytest.raises(checkpoint.CheckpointError, match="corrupt|unreadable|does not match"):
-        training.load_run(out)
+        rundir.load_run(out)
     with pytest.raises(checkpoint.CheckpointError, match="no run.json"):
-        training.load_run(tmp_path)
+        rundir.load_run(tmp_path)
 
 
 def test_load_run_policy(uninterrupted):
@@ -109,17 +111,17 @@ def test_load_run_policy(uninterrupted):
     import numpy as np
 
     full, _ = uninterrupted
-    env, policy = training.load_run_policy(full)
+    env, policy = rundir.load_run_policy(full)
     obs = jax.random.normal(jax.random.PRNGKey(0), (env.observation_size,))
     a = jax.jit(policy)(obs)
     assert a.shape == (3,) and np.all(np.abs(np.asarray(a)) <= 1)
     # jit and eager may fuse differently: equal up to float32 rounding
     np.testing.assert_allclose(np.asarray(a), np.asarray(policy(obs)), rtol=0, atol=1e-6)
     # eval_actor picks the online actor or its Polyak-averaged target copy
-    settings, _, _, prog, _, state = training.load_run(full)
+    settings, _, _, prog, _, state = rundir.load_run(full)
     agent = prog.trainer.agent
     for which, tree in (("online", state.agent.actor), ("target", state.agent.target_actor)):
-        got = training.policy_params(state, {**settings, "eval_actor": which})
+        got = program.policy_params(state, {**settings, "eval_actor": which})
         one = jax.tree.map(lambda x: x[0], got)
         ref = agent.policy(jax.tree.map(lambda x: x[0], tree), obs[None])[0]
         np.testing.assert_array_equal(agent.policy(one, obs[None])[0], ref)
@@ -133,8 +135,8 @@ def test_nonfinite_loss_names_step_and_seed(tmp_path):
     go on: tests/test_diverge.py)."""
     # env.distance_weight is an array leaf: the shared tiny program is reused as is
     s = _settings(seeds=1, **{"env.distance_weight": 1e38})  # squares overflow -> inf TD loss
-    with pytest.raises(training.NonFiniteLoss, match=r"env step \d+.*seed 0"):
-        training.run_training(s, {}, tmp_path / "nan", progress=False, plot=False)
+    with pytest.raises(driver.NonFiniteLoss, match=r"env step \d+.*seed 0"):
+        driver.run_training(s, {}, tmp_path / "nan", progress=False, plot=False)
     assert checkpoint.latest_step(tmp_path / "nan") is None  # nothing bad was saved
 
 
@@ -165,17 +167,17 @@ def test_lr_schedule_spans_the_whole_budget_not_one_chunk(tmp_path):
 
     settings = _settings(lr_final=0.1, critic_lr=1e-3)
     out = tmp_path / "sched"
-    training.run_training(settings, {}, out, progress=False, max_chunks=1, plot=False)
-    cfg = training.build_config(settings)
+    driver.run_training(settings, {}, out, progress=False, max_chunks=1, plot=False)
+    cfg = program.build_config(settings)
     assert cfg.n_chunks == 3
-    *_, state = training.load_run(out)
+    *_, state = rundir.load_run(out)
     last_i = cfg.chunk_iters - 1  # the last iteration of chunk 1 updated the critic
     want = 1e-3 * float(cosine_scale(last_i / (cfg.total_iters - 1), 0.1))
     np.testing.assert_allclose(state.agent.critic_opt.hyperparams["learning_rate"], want,
                                rtol=1e-5)
     assert want > 5e-4  # far from the final 1e-4
-    training.run_training(settings, {}, out, resume=True, progress=False, plot=False)
-    *_, state = training.load_run(out)
+    driver.run_training(settings, {}, out, resume=True, progress=False, plot=False)
+    *_, state = rundir.load_run(out)
     np.testing.assert_allclose(state.agent.critic_opt.hyperparams["learning_rate"], 1e-4,
                                rtol=1e-5)
 
@@ -188,9 +190,9 @@ def test_run_of_another_format_is_refused(uninterrupted, tmp_path):
     rec["format"] = 1
     (old / "run.json").write_text(json.dumps(rec))
     with pytest.raises(checkpoint.CheckpointError, match="run format 1"):
-        training.load_run(old)
+        rundir.load_run(old)
     with pytest.raises(checkpoint.CheckpointError, match="run format 1"):
-        training.run_training(_settings(), {}, old, resume=True, progress=False, plot=False)
+        driver.run_training(_settings(), {}, old, resume=True, progress=False, plot=False)
 
 
 def test_budget_not_a_multiple_of_the_chunk_is_exact(tmp_path, capsys):
@@ -200,12 +202,12 @@ def test_budget_not_a_multiple_of_the_chunk_is_exact(tmp_path, capsys):
     import csv
 
     s = _settings(total_steps=362, eval_every=320)
-    b = training.budget(s)
+    b = program.budget(s)
     assert (b.chunk_iters, b.n_chunks, b.last_iters, b.env_steps) == (40, 3, 11, 364)
-    assert training.budget(_settings(total_steps=400)).env_steps == 400
+    assert program.budget(_settings(total_steps=400)).env_steps == 400
     full = tmp_path / "full"
     capsys.readouterr()
-    summary = training.run_training(s, {}, full, progress=False, plot=False)
+    summary = driver.run_training(s, {}, full, progress=False, plot=False)
     assert "training 364 env steps" in capsys.readouterr().err
     assert summary["mean"]["env_steps"] == 364
     assert [r["env_steps"] for r in summary["runs"]] == [364, 364]
@@ -215,9 +217,9 @@ def test_budget_not_a_multiple_of_the_chunk_is_exact(tmp_path, capsys):
     with open(full / "metrics.csv") as fh:
         assert max(int(r["env_steps"]) for r in csv.DictReader(fh)) <= 364
     out = tmp_path / "killed"
-    training.run_training(s, {}, out, progress=False, max_chunks=2, plot=False)
+    driver.run_training(s, {}, out, progress=False, max_chunks=2, plot=False)
     assert checkpoint.latest_step(out) == 1
-    resumed = training.run_training(s, {}, out, resume=True, progress=False, plot=False)
+    resumed = driver.run_training(s, {}, out, resume=True, progress=False, plot=False)
     assert (out / "metrics.csv").read_bytes() == (full / "metrics.csv").read_bytes()
     assert (out / "eval.csv").read_bytes() == (full / "eval.csv").read_bytes()
     assert _strip(resumed) == _strip(summary)
@@ -239,7 +241,7 @@ def test_second_writer_is_refused_and_a_stale_lock_is_taken_over(uninterrupted, 
     import subprocess
     import sys
 
-    from lapjax import runlock
+    from lapjax.runs import runlock
     from lapjax.cli import main
 
     full, _ = uninterrupted
@@ -270,10 +272,10 @@ def test_second_writer_is_refused_and_a_stale_lock_is_taken_over(uninterrupted, 
 
 def test_resume_without_a_checkpoint_says_nothing_was_saved(tmp_path):
     out = tmp_path / "early"
-    assert training.run_training(_settings(), {}, out, progress=False, max_chunks=0,
+    assert driver.run_training(_settings(), {}, out, progress=False, max_chunks=0,
                                  plot=False) == {}
     with pytest.raises(checkpoint.CheckpointError, match="nothing was saved.*without --resume"):
-        training.run_training(_settings(), {}, out, resume=True, progress=False, plot=False)
+        driver.run_training(_settings(), {}, out, resume=True, progress=False, plot=False)
 
 
 def test_corrupt_checkpoint_cli_prints_one_line(uninterrupted, tmp_path):

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from lapjax.reference import plan_ref
+from lapjax.model.reference import plan_ref
 
 
 def lapjax(*args, timeout=300):
@@ -25,7 +25,7 @@ def test_plan_json_paper_preset_matches_reference(tmp_path):
         assert k in d
     assert set(d["ellipse"]) == {"x_c", "y_c", "a_c", "b_c"}
     assert set(d["base_range"]) == {"x_c", "y_c", "a", "b", "x_min"}
-    from lapjax.planner import PlannerParams
+    from lapjax.model.planner import PlannerParams
 
     ref = plan_ref(PlannerParams.paper(), np.array([0.035, 0.02, 0.03]))
     assert abs(d["c_p"] - ref.c_p) < 1e-6

@@ -13,7 +13,8 @@ import jax
 import numpy as np
 import pytest
 
-from lapjax import checkpoint, sweep_report, training
+from lapjax.runs import checkpoint, driver, rundir
+from lapjax.report import sweep_report
 from lapjax.cli import main
 from tiny_run import TINY, tiny_settings
 
@@ -23,7 +24,7 @@ HEALTHY, DIVERGING = 1e-3, 1e20
 def _train(out, grid, **kw):
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
-        summary = training.run_training(tiny_settings(), grid, out, progress=False, plot=False,
+        summary = driver.run_training(tiny_settings(), grid, out, progress=False, plot=False,
                                         **kw)
     return summary, err.getvalue()
 
@@ -81,7 +82,7 @@ def test_a_diverged_run_stays_frozen(runs):
     """Its whole state (weights, optimiser, buffer, envs, keys) is the same after the
     second and the third chunk, and every weight is finite."""
     root, _, _ = runs
-    states = [training.load_run(root / "mixed", step)[-1] for step in (1, 2)]
+    states = [rundir.load_run(root / "mixed", step)[-1] for step in (1, 2)]
     for r in (2, 3):
         a, b = (jax.tree.map(lambda x: np.asarray(x[r]), s) for s in states)
         for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
@@ -106,7 +107,7 @@ def test_resume_keeps_the_diverged_run_frozen(runs, tmp_path):
 
 
 def test_fail_on_diverge_stops(tmp_path):
-    with pytest.raises(training.NonFiniteLoss,
+    with pytest.raises(driver.NonFiniteLoss,
                        match=r"non-finite \w+ .*env step \d+ .*seed 0 \(run 2, .*training stopped"):
         _train(tmp_path / "stop", {"critic_lr": [HEALTHY, DIVERGING]}, fail_on_diverge=True)
     assert checkpoint.latest_step(tmp_path / "stop") is None  # nothing bad was saved

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from brax import envs as brax_envs
 
-from lapjax.abdomen import wall_value
-from lapjax.env import EnvParams, LaparoscopeEnv, task_from_points
+from lapjax.model.abdomen import wall_value
+from lapjax.env.laparoscope import EnvParams, LaparoscopeEnv, task_from_points
 from lapjax.errors import InputError
 
 LINKS = (0.22, 0.22, 0.15)
@@ -37,7 +37,7 @@ def test_reset_is_a_feasible_planned_task(env, batch):
     assert np.all(lesion >= np.asarray(env.params.lesion_low) - 1e-7)
     assert np.all(lesion <= np.asarray(env.params.lesion_high) + 1e-7)
     # incision on the wall, base as planned, L is the projected distance
-    from lapjax.abdomen import solve_c_p
+    from lapjax.model.abdomen import solve_c_p
     c_p = float(solve_c_p(p.a_p, p.b_p, p.h, p.gas_volume))
     np.testing.assert_allclose(np.asarray(wall_value(p.a_p, p.b_p, c_p, task.incision3)), 1.0, atol=1e-4)
     np.testing.assert_allclose(np.asarray(task.base), np.tile(np.asarray(p.base_xy), (8, 1)), atol=1e-7)

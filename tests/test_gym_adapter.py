@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 gym = pytest.importorskip("gymnasium")
 
 import lapjax  # noqa: E402,F401  (registers the gymnasium ids)
-from lapjax.gym_adapter import (  # noqa: E402
+from lapjax.env.gym_adapter import (  # noqa: E402
     LaparoscopeGoalEnv,
     LaparoscopeGymEnv,
     LaparoscopeVectorEnv,
@@ -86,9 +86,9 @@ def test_sampled_states_stay_inside_every_descriptors_bounds():
     """Random tasks (the env's own lesion draws and plans) and random joints, then random
     steps: every feature of every descriptor, and of the goal env's observation, inside
     its box -- and the boxes are finite."""
-    from lapjax import descriptors
-    from lapjax.gym_adapter import _core
-    from lapjax.task import measure
+    from lapjax.env import descriptors
+    from lapjax.env.gym_adapter import _core
+    from lapjax.env.task import measure
 
     venv = LaparoscopeVectorEnv(num_envs=N_VEC, **KW)
     rng = np.random.default_rng(0)

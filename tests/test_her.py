@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from lapjax.agents import her
-from lapjax.env import LaparoscopeEnv, task_from_points
+from lapjax.env.laparoscope import LaparoscopeEnv, task_from_points
 
 EP_LEN = 40
 
@@ -48,7 +48,7 @@ def test_relabeled_transition_equals_env_step_with_goal_replaced(episode):
         fut = states[f].pipeline_state
         # the reference: the env's own constructors, with the goal replaced by where the
         # fixed point (o4) and the tip (o5) really were at step f
-        from lapjax import kinematics
+        from lapjax.model import kinematics
         pose = kinematics.forward(fut.q, m.task.base, m.task.links, m.task.scope_length)
         task = task_from_points(m.task.links, m.task.base,
                                 jnp.concatenate([pose.fixed_point, m.task.incision3[2:]]),
@@ -172,7 +172,7 @@ def test_nstep_transition_is_the_envs_discounted_return_for_the_goal(episode):
     constructors (task_state / step_fn on the recorded mechanism states, goal replaced
     where relabeled): the sum runs to the first completion for the goal or the episode's
     last stored step, and the bootstrap carries gamma^m (0 after a completion)."""
-    from lapjax import kinematics
+    from lapjax.model import kinematics
 
     env, params, mechs, acts, states = episode
     n, gamma = 4, 0.9
@@ -236,7 +236,7 @@ def test_nstep_transition_is_the_envs_discounted_return_for_the_goal(episode):
 
 
 def test_nstep_needs_her_replay():
-    from lapjax import presets
+    from lapjax.train import presets
     from lapjax.errors import InputError
 
     with pytest.raises(InputError, match="n_step"):

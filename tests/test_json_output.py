@@ -9,7 +9,8 @@ import sys
 
 import pytest
 
-from lapjax import jsonout, training
+from lapjax import jsonout
+from lapjax.runs import driver
 from tiny_run import tiny_settings
 
 
@@ -39,7 +40,7 @@ def test_strict_dumps_writes_null_for_nan_and_inf():
 
 
 def test_brax_import_prints_nothing_on_stdout():
-    p = subprocess.run([sys.executable, "-c", "import lapjax.env, lapjax.agents.replay"],
+    p = subprocess.run([sys.executable, "-c", "import lapjax.env.laparoscope, lapjax.agents.replay"],
                        capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-2000:]
     assert p.stdout == ""
@@ -53,7 +54,7 @@ def test_plan_json():
 
 def test_evaluate_json(tmp_path):
     out = tmp_path / "run"
-    training.run_training(tiny_settings(total_steps=160, eval_every=160), {}, out,
+    driver.run_training(tiny_settings(total_steps=160, eval_every=160), {}, out,
                           progress=False, plot=False)
     d = _json_stdout("evaluate", "--run", str(out), "--n", "16", "--json")
     assert d["n"] == 16 and len(d["runs"]) == 2

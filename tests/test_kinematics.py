@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from lapjax import kinematics
+from lapjax.model import kinematics
 
 LINKS = np.array([0.22, 0.22, 0.15])
 angles = st.floats(-3.14159, 3.14159, allow_nan=False)

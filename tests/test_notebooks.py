@@ -81,13 +81,13 @@ def test_committed_notebook_has_full_scale_outputs(path):
     assert "LAPJAX_SMALL=0" in text, "committed from a full-scale run"
 
 
-# ------------------------------------------------ the notebooks' curve helpers (lapjax.plotting)
+# ------------------------------------------------ the notebooks' curve helpers (lapjax.report.plotting)
 
 
 def test_moving_average_is_the_trailing_mean():
     import numpy as np
 
-    from lapjax.plotting import moving_average
+    from lapjax.report.plotting import moving_average
 
     x = np.random.default_rng(0).normal(size=37)
     for w in (1, 2, 5, 40):
@@ -103,7 +103,7 @@ def test_seed_band_draws_the_centre_and_the_min_max_band():
     import numpy as np
     from scipy import stats as sps
 
-    from lapjax.plotting import seed_band
+    from lapjax.report.plotting import seed_band
 
     y = np.random.default_rng(1).uniform(size=(5, 9))
     x = np.arange(9)

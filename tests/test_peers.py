@@ -18,7 +18,7 @@ import pytest
 from brax.envs.wrappers import training as brax_training
 
 from lapjax.bench.peers import KEY_INFO, FreshLesionAutoReset, train_peer, wrap_fresh
-from lapjax.env import LaparoscopeEnv
+from lapjax.env.laparoscope import LaparoscopeEnv
 
 L = 4  # episode_length of the wrapper tests
 N = 2  # envs

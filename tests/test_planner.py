@@ -10,9 +10,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from lapjax.abdomen import solve_c_p, wall_value
+from lapjax.model.abdomen import solve_c_p, wall_value
 from lapjax.errors import InputError
-from lapjax.planner import (
+from lapjax.model.planner import (
     PlannerParams,
     Reason,
     candidate_curve,
@@ -23,7 +23,7 @@ from lapjax.planner import (
     plan,
     validate,
 )
-from lapjax.reference import plan_ref
+from lapjax.model.reference import plan_ref
 
 PAPER_LESION = jnp.array([0.035, 0.02, 0.03])
 jplan = jax.jit(plan)
@@ -329,7 +329,7 @@ def test_viewing_distance_bounds_the_depth_from_below():
 
 
 def test_plan_many_equals_vmap_plan_for_ragged_chunks():
-    from lapjax.planner import plan_many
+    from lapjax.model.planner import plan_many
 
     params = PlannerParams.paper()
     les = jax.random.uniform(jax.random.PRNGKey(5), (23, 3), minval=jnp.array([-0.08, -0.08, 0.0]),

@@ -2,7 +2,7 @@
 
 import pytest
 
-from lapjax import presets
+from lapjax.train import presets
 from lapjax.cli import main
 from lapjax.errors import InputError
 
@@ -45,7 +45,7 @@ def test_action_smoothing_settings_are_checked():
 
 def test_settings_without_later_keys_get_the_preset_defaults():
     """A run.json written before the smoothing keys existed still builds its HParams."""
-    from lapjax.training import build_hparams, program_for, run_table
+    from lapjax.train.program import build_hparams, program_for, run_table
 
     s = presets.apply_overrides(presets.preset("fast"), {"seeds": 2})
     old = {k: v for k, v in s.items() if not k.startswith("smooth_")}
@@ -56,7 +56,7 @@ def test_settings_without_later_keys_get_the_preset_defaults():
 
 
 def test_seed_offset_numbers_the_runs():
-    from lapjax.training import run_table
+    from lapjax.train.program import run_table
 
     s = presets.apply_overrides(presets.preset("fast"), {"seeds": 2, "seed_offset": 5})
     rows = run_table(s, [{"actor_lr": 1e-3}, {"actor_lr": 3e-4}])

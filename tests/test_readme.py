@@ -1,7 +1,7 @@
 """The README holds as written.
 
 * every ```python block runs in a fresh interpreter (each is self-contained and small);
-* every ```toml block is a sweep file that ``lapjax.sweep.load`` accepts;
+* every ```toml block is a sweep file that ``lapjax.runs.sweep.load`` accepts;
 * every ``lapjax ...`` command line -- in a shell block or an inline code span -- parses
   with the CLI's own parsers (the subcommand's, and for ``sweep`` the parser of the flags
   after ``FILE`` / ``report``), and the methods a benchmark line names exist;
@@ -182,7 +182,7 @@ def test_the_python_blocks_are_there():
 
 @pytest.mark.parametrize("i", range(len(_fenced("toml"))))
 def test_toml_block_is_a_sweep_file(i, tmp_path):
-    from lapjax import sweep
+    from lapjax.runs import sweep
 
     f = tmp_path / "s.toml"
     f.write_text(_fenced("toml")[i])
@@ -208,7 +208,8 @@ def test_make_targets_exist():
 
 
 def test_train_help_lists_every_choice():
-    from lapjax import descriptors, presets, rewards
+    from lapjax.env import descriptors, rewards
+    from lapjax.train import presets
     from lapjax.commands import train
 
     assert tuple(train.DESCRIPTORS) == tuple(sorted(descriptors.names()))

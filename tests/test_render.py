@@ -5,10 +5,10 @@ import jax.numpy as jnp
 import pytest
 from PIL import Image
 
-from lapjax import render
-from lapjax.baseline import ik_action, rollout
+from lapjax.env import render
+from lapjax.model.baseline import ik_action, rollout
 from lapjax.cli import main
-from lapjax.env import LaparoscopeEnv, task_from_points
+from lapjax.env.laparoscope import LaparoscopeEnv, task_from_points
 
 
 def test_still_and_gif(tmp_path):

@@ -8,7 +8,7 @@ import json
 import pytest
 
 import golden
-from lapjax import checkpoint, training
+from lapjax.runs import checkpoint, driver
 from test_checkpoint import _assert_same_bytes, _kill_after_first_chunk_and_resume, _settings, _strip
 
 # The learner's other state-carrying families, each at TINY's budget (3 chunks of 160 env
@@ -37,12 +37,12 @@ RESUME_FAMILIES = {
 def test_resume_equals_uninterrupted_per_family(family, tmp_path):
     import csv
 
-    from lapjax.program import updates_at
+    from lapjax.train.program import updates_at
 
     feature = RESUME_FAMILIES[family]
     s = _settings(episode_length=30, **feature)
     full = tmp_path / "full"
-    summary = training.run_training(s, {}, full, progress=False, plot=False)
+    summary = driver.run_training(s, {}, full, progress=False, plot=False)
     out = tmp_path / "killed"
     resumed = _kill_after_first_chunk_and_resume(s, out)
     _assert_same_bytes(out, full)

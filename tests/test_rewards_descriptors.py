@@ -5,10 +5,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from lapjax import descriptors, rewards
-from lapjax.env import EnvParams, task_from_points
+from lapjax.env import descriptors, rewards
+from lapjax.env.laparoscope import EnvParams, task_from_points
 from lapjax.errors import InputError
-from lapjax.task import MechState, measure
+from lapjax.env.task import MechState, measure
 
 LINKS = (0.22, 0.22, 0.15)
 R = sum(LINKS)

@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from lapjax import checkpoint, training
+from lapjax.runs import checkpoint, driver
 from test_checkpoint import _cli_args, _finished_steps, _settings, _strip
 
 # every test here trains the same setting (one compiled program in this process)
@@ -28,7 +28,7 @@ def _env(**extra):
 def uninterrupted(tmp_path_factory):
     settings = _settings(**SETTINGS)
     full = tmp_path_factory.mktemp("full")
-    return settings, full, training.run_training(settings, {}, full, progress=False, plot=False)
+    return settings, full, driver.run_training(settings, {}, full, progress=False, plot=False)
 
 
 def _signal_after_first_checkpoint(argv, out, signum, env, delay=0.0):

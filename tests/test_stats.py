@@ -7,7 +7,8 @@ import pytest
 from hypothesis import given, strategies as st
 from scipy import stats as sps
 
-from lapjax import jsonout, stats
+from lapjax import jsonout
+from lapjax.report import stats
 
 
 @given(st.lists(st.floats(0, 1e6, allow_nan=False), min_size=1, max_size=40))

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 import golden
-from lapjax import sweep
+from lapjax.runs import sweep
 from lapjax.cli import main
 from tiny_run import TINY
 
@@ -103,7 +103,7 @@ def test_spec_api_and_groups():
 
 def test_updates_at_is_the_program_counter():
     """The closed-form update count against a brute-force count of the schedule."""
-    from lapjax.program import updates_at
+    from lapjax.train.program import updates_at
 
     for n, every, per, warm in [(4, 1, 1, 32), (3, 2, 5, 10), (1, 3, 2, 0), (16, 1, 16, 2000)]:
         s = {"num_envs": n, "update_every": every, "updates_per_iter": per, "warmup_steps": warm}
@@ -218,7 +218,7 @@ def test_group_is_a_run_directory(runs, capsys):
 
 
 def test_sweep_report_reads_results(runs, capsys):
-    """`lapjax sweep report DIR` (lapjax.sweep_report) through the sweep command: it reads
+    """`lapjax sweep report DIR` (lapjax.report.sweep_report) through the sweep command: it reads
     this results.csv and sees the two settings columns that vary."""
     _, ref, _ = runs
     capsys.readouterr()

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from scipy import stats as sps
 
-from lapjax import sweep_report
+from lapjax.report import sweep_report
 from lapjax.errors import InputError
 
 STEPS = [10_000 * (i + 1) for i in range(8)]
@@ -304,7 +304,8 @@ def test_shipped_sweep_files_load_and_their_headers_say_the_run_count(name):
     import re
     from pathlib import Path
 
-    from lapjax import rewards, sweep
+    from lapjax.env import rewards
+    from lapjax.runs import sweep
 
     path = Path(__file__).resolve().parents[1] / "sweeps" / f"{name}.toml"
     spec = sweep.load(path)
@@ -313,7 +314,7 @@ def test_shipped_sweep_files_load_and_their_headers_say_the_run_count(name):
     assert re.search(rf"= {total} runs", text), f"{name}: the header should say {total} runs"
     assert f"lapjax sweep sweeps/{name}.toml --out runs/{name}" in text
     assert f"lapjax sweep report runs/{name}" in text
-    if name == "reward_shaping":  # every reward of lapjax.rewards
+    if name == "reward_shaping":  # every reward of lapjax.env.rewards
         assert sorted(spec.static["reward"]) == rewards.names()
     if name == "paper_descriptors":
         assert spec.preset == "paper" and spec.seeds == 10

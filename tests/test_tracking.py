@@ -1,4 +1,4 @@
-"""Experiment tracking (``--log``, :mod:`lapjax.tracking`): TensorBoard event files and
+"""Experiment tracking (``--log``, :mod:`lapjax.runs.tracking`): TensorBoard event files and
 W&B offline runs of a tiny training, read back, before and after a resume (no step
 logged twice, none lost); a tiny sweep through the CLI; a missing package is one line,
 exit code 2.
@@ -23,7 +23,7 @@ import pytest
 pytest.importorskip("tensorboardX")
 pytest.importorskip("wandb")
 
-from lapjax import tracking  # noqa: E402
+from lapjax.runs import tracking  # noqa: E402
 from tiny_run import TINY, tiny_settings  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -45,7 +45,7 @@ def wandb_env(tmp_path_factory):
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory, wandb_env):
     """(run dir, TensorBoard scalars after the first session, after the resume)."""
-    from lapjax import driver
+    from lapjax.runs import driver
 
     out = tmp_path_factory.mktemp("track") / "run"
     s = tiny_settings()

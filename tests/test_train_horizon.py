@@ -7,11 +7,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from lapjax import presets
-from lapjax.env import LaparoscopeEnv
+from lapjax.train import presets
+from lapjax.env.laparoscope import LaparoscopeEnv
 from lapjax.errors import InputError
-from lapjax.evaluation import eval_keys, evaluate_policy
-from lapjax.program import build_hparams, program_for, run_keys
+from lapjax.train.evaluation import eval_keys, evaluate_policy
+from lapjax.train.program import build_hparams, program_for, run_keys
 
 from tiny_run import tiny_settings
 

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from lapjax.agents.ddpg import NetworkSpec, UpdateHParams
-from lapjax.evaluation import eval_keys, summarize_eval
-from lapjax import training
-from lapjax.training import HParams, TrainConfig, make_train
+from lapjax.train.evaluation import eval_keys, summarize_eval
+from lapjax.train import program
+from lapjax.train.program import HParams, TrainConfig, make_train
 from toy_env import ToyParams, ToyReach
 
 
@@ -139,11 +139,11 @@ def test_laparoscope_env_chunk_and_eval_smoke():
     from tiny_run import tiny_settings
 
     settings = tiny_settings()
-    env, cfg, prog = training.program_for(settings)
+    env, cfg, prog = program.program_for(settings)
     assert cfg.task_pool == 8 and cfg.num_envs == 4
-    runs = training.run_table(settings, [{}])
+    runs = program.run_table(settings, [{}])
     B = len(runs)
-    hp = training.build_hparams(settings, env, runs)
+    hp = program.build_hparams(settings, env, runs)
     ts = prog.init(jax.vmap(jax.random.PRNGKey)(jnp.arange(B)), hp)
     ts, out = prog.chunk(ts, hp, jnp.int32(0))
     assert np.isfinite(np.asarray(out.critic_loss)).all()

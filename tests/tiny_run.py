@@ -1,14 +1,14 @@
 """One tiny real-env training setting shared by the learner tests (tests only).
 
-Every test that trains LaparoscopeEnv through ``lapjax.training`` (checkpoints, sweeps,
+Every test that trains LaparoscopeEnv through ``lapjax.train`` and ``lapjax.runs`` (checkpoints, sweeps,
 the env smoke test) uses these same *static* choices, so the whole suite traces
 and compiles one chunk program and one evaluation program
-(:func:`lapjax.training.program_for` caches them per process).  Tests vary only what is
+(:func:`lapjax.train.program.program_for` caches them per process).  Tests vary only what is
 not static: numeric hyperparameters and ``env.*`` weights (array leaves), the budget's
 number of chunks, and the run axis (2 runs: 2 seeds, or a 2-point grid x 1 seed).
 """
 
-from lapjax import presets
+from lapjax.train import presets
 
 TINY = {"hidden": (16, 16), "action_layer": 0, "batch_norm": False, "init": "lecun",
         "td3": True, "policy_delay": 2, "exploration": "gaussian", "num_envs": 4,

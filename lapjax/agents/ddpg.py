@@ -243,7 +243,7 @@ def _with_lr(opt_state, lr: Array):
     """The optimiser state with its injected learning rate set to ``lr``.
 
     ``UpdateHParams`` is the source of truth for the learning rate at every update, so
-    a schedule (``lapjax.training`` scales ``actor_lr``/``critic_lr`` by the run's
+    a schedule (``lapjax.train.program`` scales ``actor_lr``/``critic_lr`` by the run's
     progress) or a changed setting on resume takes effect without touching the state's
     structure."""
     hyper = dict(opt_state.hyperparams)

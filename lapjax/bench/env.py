@@ -1,6 +1,6 @@
 """``lapjax bench env``: environment steps per second, three implementations, one run.
 
-(a) ``jax``: the jitted :class:`lapjax.env.LaparoscopeEnv` step, vmapped over N envs
+(a) ``jax``: the jitted :class:`lapjax.env.laparoscope.LaparoscopeEnv` step, vmapped over N envs
     and iterated ``--steps`` times inside one ``lax.scan`` (N = 1, 64, 1024, 4096, 16384
     on a CPU; 1, 64, 1024, 16384, 131072, 1048576 on an accelerator: :func:`default_sizes`);
 (b) ``numpy-vec``: the same step (joint update, FK, distances, hold counter,
@@ -184,7 +184,7 @@ def measure(sizes, steps, loop_envs, numpy_max, repeats, log=None):
     import jax
     import jax.numpy as jnp
 
-    from lapjax.env import LaparoscopeEnv
+    from lapjax.env.laparoscope import LaparoscopeEnv
 
     env = LaparoscopeEnv()
     params = env.params
@@ -267,7 +267,7 @@ def measure(sizes, steps, loop_envs, numpy_max, repeats, log=None):
         v = rate.get(("numpy-vec", n))
         ratios.append({"n_envs": n, "jax_over_numpy_vec": (j / v) if v else None,
                        "jax_over_python_loop": (j / loop_rate) if loop_rate else None})
-    from lapjax.devices import device_record
+    from lapjax.runs.devices import device_record
 
     return {
         "benchmark": "env",
@@ -283,7 +283,7 @@ def measure(sizes, steps, loop_envs, numpy_max, repeats, log=None):
 
 
 def format_table(res) -> str:
-    from lapjax.devices import device_label
+    from lapjax.runs.devices import device_label
 
     rate = {(r["impl"], r["n_envs"]): r["steps_per_s"] for r in res["rows"]}
     loop = [r for r in res["rows"] if r["impl"] == "python-loop"]

@@ -77,18 +77,18 @@ def _case(name: str, settings: dict, seeds: int, iters: int) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from lapjax import presets, training
+    from lapjax.train import presets, program
 
     s = presets.apply_overrides(settings, {"seeds": seeds, "warmup_steps": 0,
                                            "chunk_steps": iters * settings["num_envs"]})
-    env, cfg, prog = training.program_for(s)
-    runs = training.run_table(s, [{}])
-    hp = training.build_hparams(s, env, runs)
+    env, cfg, prog = program.program_for(s)
+    runs = program.run_table(s, [{}])
+    hp = program.build_hparams(s, env, runs)
     row = {"network": name, "hidden": list(cfg.network.hidden), "batch": cfg.batch_size,
            "num_envs": cfg.num_envs, "buffer_size": cfg.buffer_size, "seeds": seeds}
     try:
         t0 = time.time()
-        st = prog.init(training.run_keys(runs), hp)
+        st = prog.init(program.run_keys(runs), hp)
         st, out = prog.chunk(st, hp, jnp.int32(0))
         jax.block_until_ready(out)
         compile_s = time.time() - t0
@@ -139,8 +139,8 @@ def format_row(r: dict) -> str:
 def run(args) -> int:
     import jax
 
-    from lapjax import presets
-    from lapjax.devices import device_label, device_record
+    from lapjax.train import presets
+    from lapjax.runs.devices import device_label, device_record
 
     backend = jax.default_backend()
     seed_list = (_parse_list(args.seeds, "--seeds") if args.seeds is not None

@@ -5,7 +5,7 @@
 episode_length=None)`` -- the brax convention: brax's ``EpisodeWrapper`` owns the step
 limit (``episode_length=600``) -- and evaluates the trainer's *deterministic* policy
 (``make_policy(params, deterministic=True)``) with lapjax's own
-:func:`lapjax.evaluation.evaluate_policy` on the fixed lesion set
+:func:`lapjax.train.evaluation.evaluate_policy` on the fixed lesion set
 ``eval_keys(lesion_seed, eval_n)`` of ``LaparoscopeEnv(..., episode_length=600)`` (the
 env keeps its own limit there, exactly as lapjax's trainer evaluates), so the curves
 are comparable with lapjax's ``eval.csv``.
@@ -306,8 +306,8 @@ def train_peer(method: str, *, seed: int, total_steps: int, eval_every: int,
     from brax.training.agents.sac import networks as sac_networks
     from brax.training.agents.sac import train as sac_train
 
-    from lapjax.env import LaparoscopeEnv
-    from lapjax.evaluation import eval_keys, evaluate_policy, summarize_eval
+    from lapjax.env.laparoscope import LaparoscopeEnv
+    from lapjax.train.evaluation import eval_keys, evaluate_policy, summarize_eval
 
     if method not in ("sac", "ppo"):
         raise InputError(f"method: got {method!r}, allowed 'sac' or 'ppo'")

@@ -1,6 +1,6 @@
 """``lapjax bench planner``: plans/s of the jitted, vmapped planner vs the float64
-NumPy/SciPy per-lesion reference (:mod:`lapjax.reference`), measured in the same run;
-``vmap(plan)`` over the whole batch and :func:`lapjax.planner.plan_many` (chunks of
+NumPy/SciPy per-lesion reference (:mod:`lapjax.model.reference`), measured in the same run;
+``vmap(plan)`` over the whole batch and :func:`lapjax.model.planner.plan_many` (chunks of
 4096 lesions under ``lax.map``) side by side at every size."""
 
 from __future__ import annotations
@@ -35,8 +35,8 @@ def sample_lesions(key, n: int, params):
 def run_bench(sizes, ref_lesions: int, repeats: int, seed: int) -> dict:
     import jax
 
-    from lapjax.planner import PlannerParams, plan, plan_many
-    from lapjax.reference import plan_ref
+    from lapjax.model.planner import PlannerParams, plan, plan_many
+    from lapjax.model.reference import plan_ref
 
     params = PlannerParams.paper()
     impls = {"jax jit(vmap(plan)) float32": jax.jit(jax.vmap(plan, in_axes=(None, 0))),
@@ -64,7 +64,7 @@ def run_bench(sizes, ref_lesions: int, repeats: int, seed: int) -> dict:
             rate = n / best
             rows.append({"impl": name, "batch": n, "plans_per_s": rate, "compile_s": compile_s,
                          "speedup": rate / ref_rate})
-    from lapjax.devices import device_record
+    from lapjax.runs.devices import device_record
 
     return {"benchmark": "planner", "device": device_record(), "rows": rows}
 
@@ -79,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(jsonout.dumps(out))
         return 0
-    from lapjax.devices import device_label
+    from lapjax.runs.devices import device_label
 
     print(f"planner benchmark on {device_label(out['device'])} (same run, same machine)")
     print(f"{'implementation':36s} {'batch':>8s} {'plans/s':>12s} {'compile s':>10s} {'x ref':>9s}")

@@ -4,7 +4,7 @@ Every method trains ``--seeds`` seeds on ``LaparoscopeEnv`` with the default tas
 (5 mm / 0.05 rad per step / 600 steps, random lesions, initial joints uniform in
 [-pi, pi]^3) and is scored by the same function on the same lesions: the deterministic
 policy on the fixed evaluation set ``eval_keys(--lesion-seed, --eval-n)``
-(:func:`lapjax.evaluation.evaluate_policy`), every ``--eval-every`` env steps.
+(:func:`lapjax.train.evaluation.evaluate_policy`), every ``--eval-every`` env steps.
 
 How it counts (what a paper needs):
 
@@ -14,7 +14,7 @@ How it counts (what a paper needs):
 * per seed, the env steps of the first evaluation at >= 90 % and >= 95 % success; a seed
   that never gets there is *censored* (inf, "not reached"), never dropped; over seeds
   the median and the IQM with percentile-bootstrap 95 % CIs, and how many seeds got
-  there (:mod:`lapjax.stats`);
+  there (:mod:`lapjax.report.stats`);
 * wall seconds to 95 % are run time only: every program is compiled ahead of time
   (``jit(...).lower(...).compile()``) and its compile time is reported apart;
   evaluation time is included in the wall time (it is part of running the benchmark,
@@ -62,7 +62,7 @@ import time
 from pathlib import Path
 
 from lapjax import jsonout
-from lapjax import presets
+from lapjax.train import presets
 from lapjax.errors import InputError
 
 # one change each against the efficient preset (two for the ratio rows)
@@ -160,33 +160,34 @@ def run_lapjax(method: str, settings: dict, *, seeds: int, eval_every: int, eval
     """Train ``seeds`` vmapped seeds of a setting, evaluating every ``eval_every`` steps.
 
     The chunk length is the evaluation interval rounded to whole vector steps (the last
-    chunk shorter: the budget is exact, :func:`lapjax.training.budget`); programs are
+    chunk shorter: the budget is exact, :func:`lapjax.train.program.budget`); programs are
     compiled ahead of time so ``compile_s`` and ``wall_s`` are apart.
     """
     import jax
     import jax.numpy as jnp
     import numpy as np
 
-    from lapjax import training
-    from lapjax.evaluation import eval_keys, summarize_eval
+    from lapjax.runs import driver
+    from lapjax.train import program
+    from lapjax.train.evaluation import eval_keys, summarize_eval
 
     n_env = settings["num_envs"]
     s = run_settings(settings, seeds=seeds, eval_every=eval_every, eval_n=eval_n,
                      lesion_seed=lesion_seed)
-    env, cfg, prog = training.program_for(s)
-    runs = training.run_table(s, [{}])
-    hp = training.build_hparams(s, env, runs)
-    keys = training.run_keys(runs)
+    env, cfg, prog = program.program_for(s)
+    runs = program.run_table(s, [{}])
+    hp = program.build_hparams(s, env, runs)
+    keys = program.run_keys(runs)
     ekeys = eval_keys(lesion_seed, eval_n)
     ep_len = int(s["episode_length"])
 
-    bud = training.budget(s)  # exact: total_steps rounded up to whole vector steps
+    bud = program.budget(s)  # exact: total_steps rounded up to whole vector steps
     t0 = time.perf_counter()
     init_c = prog.init.lower(keys, hp).compile()
     state = init_c(keys, hp)
-    chunks = {it: training.chunk_program(s, it).lower(state, hp, jnp.int32(0)).compile()
+    chunks = {it: program.chunk_program(s, it).lower(state, hp, jnp.int32(0)).compile()
               for it in {bud.chunk_iters, bud.last_iters}}
-    actor = training.policy_params(state, s)
+    actor = program.policy_params(state, s)
     eval_c = prog.evaluate.lower(actor, hp, ekeys, ep_len).compile()
     compile_s = time.perf_counter() - t0
 
@@ -200,10 +201,10 @@ def run_lapjax(method: str, settings: dict, *, seeds: int, eval_every: int, eval
         t1 = time.perf_counter()
         state, out = chunks[bud.iters_of(c)](state, hp, jnp.int32(c * cfg.chunk_iters))
         out = jax.device_get(out)
-        training.check_finite(out, runs, c * cfg.chunk_iters, n_env)
-        ev = jax.device_get(eval_c(training.policy_params(state, s), hp, ekeys))
+        driver.check_finite(out, runs, c * cfg.chunk_iters, n_env)
+        ev = jax.device_get(eval_c(program.policy_params(state, s), hp, ekeys))
         wall += time.perf_counter() - t1
-        episodes += [[method] + row[1:] for row in training.episode_rows(
+        episodes += [[method] + row[1:] for row in driver.episode_rows(
             out, runs, c * cfg.chunk_iters, n_env, counts)]
         env_steps = np.asarray(state.env_steps)
         updates = np.asarray(state.updates)
@@ -269,7 +270,7 @@ def run_peer(method: str, *, seeds: int, eval_every: int, eval_n: int, lesion_se
 
 def summarize_method(res: dict) -> dict:
     """Per-seed reach points and their statistics for one method's result."""
-    from lapjax import stats
+    from lapjax.report import stats
 
     curves = res["curves"]
     row = {"method": res["method"], "params": res["params"], "compile_s": res["compile_s"],
@@ -367,7 +368,7 @@ def plot(out: Path, results: list[dict]) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from lapjax.curves import _smooth, band
+    from lapjax.report.curves import _smooth, band
 
     fig, ax = plt.subplots(figsize=(8, 5))
     for res in results:
@@ -510,7 +511,7 @@ def run(args) -> int:
         results.append(res)
 
     rows = [summarize_method(r) for r in results]
-    from lapjax.devices import device_record
+    from lapjax.runs.devices import device_record
 
     report = {"device": device_record(),
               "protocol": {"seeds": args.seeds, "eval_every": args.eval_every,

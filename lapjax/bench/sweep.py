@@ -3,7 +3,7 @@
 One setting (``--preset``, default ``fast``), its runs (seeds) vmapped in one program,
 for ``--runs`` (default 1, 8, 32, 128) runs, each laid over the first ``k`` devices
 for every ``k`` in ``--devices`` (default 1, 2, 4) that the machine has: the runs axis
-is laid over a 1-D mesh exactly as ``lapjax sweep`` lays it (:mod:`lapjax.devices`: every
+is laid over a 1-D mesh exactly as ``lapjax sweep`` lays it (:mod:`lapjax.runs.devices`: every
 leaf of the training state and hyperparameters split along the mesh's ``runs`` axis, the
 vmapped chunk run per device under ``shard_map``; on one device the plain jitted
 program), and a run count that the device count does not divide is padded with extra
@@ -84,12 +84,12 @@ def _ints(text: str | None, default, flag: str) -> list[int]:
 
 def _place(tree, mesh):
     """Every leaf's leading (runs) axis over the mesh's runs axis -- the layout
-    :func:`lapjax.devices.shard_runs` gives host data, here from device arrays (no host
+    :func:`lapjax.runs.devices.shard_runs` gives host data, here from device arrays (no host
     round trip of the replay buffers)."""
     import jax
     from jax.sharding import NamedSharding, PartitionSpec
 
-    from lapjax.devices import RUNS_AXIS
+    from lapjax.runs.devices import RUNS_AXIS
 
     return jax.device_put(tree, NamedSharding(mesh, PartitionSpec(RUNS_AXIS)))
 
@@ -101,7 +101,8 @@ def measure(settings: dict, runs_list: list[int], devices_list: list[int], iters
     import jax.numpy as jnp
     import numpy as np
 
-    from lapjax import devices, presets, training
+    from lapjax.runs import devices
+    from lapjax.train import presets, program
 
     n_dev = jax.device_count()
     s = presets.apply_overrides(settings, {"warmup_steps": 0,
@@ -111,11 +112,11 @@ def measure(settings: dict, runs_list: list[int], devices_list: list[int], iters
     skipped = [k for k in devices_list if k > n_dev]
     n_max = max([devices.padded_count(n, meshes[k]) for n, k in cases], default=1)
     s_max = presets.apply_overrides(s, {"seeds": n_max})
-    env, cfg, prog = training.program_for(s_max)
-    runs_max = training.run_table(s_max, [{}])
-    hp_max = training.build_hparams(s_max, env, runs_max)
+    env, cfg, prog = program.program_for(s_max)
+    runs_max = program.run_table(s_max, [{}])
+    hp_max = program.build_hparams(s_max, env, runs_max)
     t0 = time.perf_counter()
-    state_max = jax.block_until_ready(prog.init(training.run_keys(runs_max), hp_max))
+    state_max = jax.block_until_ready(prog.init(program.run_keys(runs_max), hp_max))
     init_s = time.perf_counter() - t0
     rows, skipped_time = [], []
     t_start, last = time.perf_counter(), 0.0
@@ -167,7 +168,7 @@ def measure(settings: dict, runs_list: list[int], devices_list: list[int], iters
 
 def training_run_block(settings: dict) -> int:
     """The run_block the timed program used (the setting's, or auto's choice)."""
-    from lapjax.program import run_block
+    from lapjax.train.program import run_block
 
     return run_block(settings)
 
@@ -179,7 +180,7 @@ def format_row(r: dict) -> str:
 
 
 def format_table(res: dict) -> str:
-    from lapjax.devices import device_label
+    from lapjax.runs.devices import device_label
 
     lines = [f"sweep benchmark on {device_label(res['device'])}: hidden {tuple(res['preset_hidden'])}, "
              f"{res['num_envs']} envs and batch {res['batch_size']} per run"
@@ -217,8 +218,8 @@ def _child_argv(args) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     import jax
 
-    from lapjax import presets
-    from lapjax.devices import device_record
+    from lapjax.train import presets
+    from lapjax.runs.devices import device_record
 
     runs_list = _ints(args.runs, SMALL_RUNS if args.small else RUNS, "--runs")
     devices_list = _ints(args.devices, SMALL_DEVICES if args.small else DEVICES, "--devices")

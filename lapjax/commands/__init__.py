@@ -1,0 +1,1 @@
+"""The ``lapjax`` subcommands (one module each), called by :mod:`lapjax.cli`."""

@@ -25,10 +25,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     import jax.numpy as jnp
 
-    from lapjax import presets, training
+    from lapjax.train import presets
+    from lapjax.runs import driver
     from lapjax.commands import plan as plan_cmd
     from lapjax.errors import InputError
-    from lapjax.planner import PlannerParams, plan
+    from lapjax.model.planner import PlannerParams, plan
 
     if args.total_steps < 1:
         raise InputError(f"--total-steps: got {args.total_steps}, allowed >= 1")
@@ -44,14 +45,14 @@ def run(args) -> int:
     if (out / "checkpoints").exists():  # a previous demo: start afresh, unless in use
         import shutil
 
-        from lapjax import runlock
+        from lapjax.runs import runlock
 
         with runlock.acquire(out):  # refuses a directory another process is writing
             for child in out.iterdir():
                 if child.name != runlock.LOCK_NAME:
                     shutil.rmtree(child) if child.is_dir() else child.unlink()
     print(f"Training the fast preset for {args.total_steps} env steps -> {out}")
-    summary = training.run_training(settings, {}, out, progress=not args.no_progress)
+    summary = driver.run_training(settings, {}, out, progress=not args.no_progress)
     m = summary["mean"]
     print(f"Evaluation on {args.eval_n} unseen lesions: success rate {m['success_rate']:.3f}, "
           f"median steps to target {m['median_steps_to_target']:.1f} "

@@ -24,20 +24,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def evaluate_run(run_dir, lesion_seed: int | None = None, n: int | None = None) -> dict:
     import jax
 
-    from lapjax import training
+    from lapjax.train import evaluation, program
+    from lapjax.runs import rundir
 
     if n is not None and n < 1:
         raise InputError(f"--n: got {n}, allowed >= 1")
     if lesion_seed is not None and not 0 <= lesion_seed <= 2**32 - 1:
         raise InputError(f"--lesion-seed: got {lesion_seed}, allowed 0..{2**32 - 1}")
-    settings, runs, env, prog, hp, state = training.load_run(run_dir)
+    settings, runs, env, prog, hp, state = rundir.load_run(run_dir)
     seed = settings["lesion_seed"] if lesion_seed is None else lesion_seed
     n = settings["eval_n"] if n is None else n
-    ev = jax.device_get(prog.evaluate(training.policy_params(state, settings), hp, training.eval_keys(seed, n),
+    ev = jax.device_get(prog.evaluate(program.policy_params(state, settings), hp, evaluation.eval_keys(seed, n),
                                       int(settings["episode_length"])))
     per = []
     for r, run in enumerate(runs):
-        s = training.summarize_eval(jax.tree.map(lambda x: x[r], ev))
+        s = evaluation.summarize_eval(jax.tree.map(lambda x: x[r], ev))
         per.append({**run, **s})
     keys = [k for k in per[0] if k not in ("run", "grid", "seed") and isinstance(per[0][k], float)]
     mean = {k: float(sum(p[k] for p in per) / len(per)) for k in keys}

@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 
 from lapjax import jsonout
-from lapjax.devices import collect
+from lapjax.runs.devices import collect
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -45,9 +45,9 @@ _LABELS = {"a_p": "patient half-width a_p", "b_p": "patient half-length b_p",
 
 
 def _check_range(name: str, values) -> None:
-    """A raw CLI value against :data:`lapjax.planner.BOUNDS`, before float32 conversion
+    """A raw CLI value against :data:`lapjax.model.planner.BOUNDS`, before float32 conversion
     (so ``--a-p 1e40`` is reported as 1e+40, not inf); the message names the flag."""
-    from lapjax.planner import BOUNDS
+    from lapjax.model.planner import BOUNDS
 
     lo, hi, unit = BOUNDS["base_xy" if name == "base" else name]
     for v in values:
@@ -58,7 +58,7 @@ def _check_range(name: str, values) -> None:
 
 def params_from_args(args: argparse.Namespace):
     """PlannerParams from the preset plus overrides; validated (raises InputError)."""
-    from lapjax.planner import PlannerParams
+    from lapjax.model.planner import PlannerParams
 
     over = {}
     for name in ("a_p", "b_p", "h", "gas_volume", "a2", "a3", "a4", "d7_max", "x_min", "z5"):
@@ -87,7 +87,7 @@ def params_from_args(args: argparse.Namespace):
 
 def plan_to_dict(res, params) -> dict:
     """JSON-ready dict of a single Plan (metres, radians)."""
-    from lapjax.planner import Reason
+    from lapjax.model.planner import Reason
 
     f = lambda x: [float(v) for v in np.asarray(x).ravel()]  # noqa: E731
     x_c, y_c, a_c, b_c = f(res.ellipse)
@@ -142,7 +142,7 @@ def report(d: dict) -> str:
 def run(args: argparse.Namespace) -> int:
     import jax
 
-    from lapjax.planner import plan, validate
+    from lapjax.model.planner import plan, validate
 
     if args.plot:  # before any output: a bad path must not follow a printed report
         from lapjax.commands._paths import check_output_file, image_suffixes
@@ -158,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(report(d))
     if args.plot:
-        from lapjax.plotting import plot_plan
+        from lapjax.report.plotting import plot_plan
 
         plot_plan(params, res, args.plot, n_azimuth=args.n_azimuth)
         if not args.json:

@@ -55,14 +55,15 @@ def run(args: argparse.Namespace) -> int:
     import jax.numpy as jnp
     import numpy as np
 
-    from lapjax import baseline, render
-    from lapjax.env import LaparoscopeEnv
+    from lapjax.model import baseline
+    from lapjax.env import render
+    from lapjax.env.laparoscope import LaparoscopeEnv
 
     if args.run is not None:
         try:
-            from lapjax.training import load_run_policy
+            from lapjax.runs.rundir import load_run_policy
         except ImportError as e:
-            raise InputError(f"--run: learned policies need lapjax.training.load_run_policy ({e})") from e
+            raise InputError(f"--run: learned policies need lapjax.runs.rundir.load_run_policy ({e})") from e
         env, learned = load_run_policy(args.run)
         policy = lambda params, state: learned(state.obs)  # noqa: E731
         label = "learned"

@@ -8,7 +8,7 @@ A rerun of the same command continues the sweep (finished groups are skipped, an
 interrupted group resumes from its last checkpoint).  Runs are laid over every device;
 with ``--coordinator/--num-processes/--process-id`` (or, without them, inside a Slurm
 step of several tasks) every process joins one JAX distributed run over all their
-devices.  The file format is in :mod:`lapjax.sweep` and docs/INPUTS.md.
+devices.  The file format is in :mod:`lapjax.runs.sweep` and docs/INPUTS.md.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def _train_parser() -> argparse.ArgumentParser:
     p.add_argument("--process-id", type=int, default=None, metavar="I")
     p.add_argument("--log", action="append", default=[], choices=("tensorboard", "wandb"),
                    metavar="BACKEND", help="experiment tracking, repeatable: tensorboard "
-                   "(DIR/tb/gNNN/) | wandb (one W&B run per run; lapjax.tracking)")
+                   "(DIR/tb/gNNN/) | wandb (one W&B run per run; lapjax.runs.tracking)")
     _add_precision(p)
     return p
 
@@ -67,7 +67,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _report_parser() -> argparse.ArgumentParser:
-    from lapjax import sweep_report
+    from lapjax.report import sweep_report
 
     p = _Parser(prog="lapjax sweep report")
     sweep_report.add_arguments(p)
@@ -87,13 +87,13 @@ def run(args) -> int:
         return 0
     opts = p.parse_args(args.rest)
     if args.file == "report":
-        from lapjax import sweep_report
+        from lapjax.report import sweep_report
 
         _apply_precision(opts.matmul_precision)
         return sweep_report.run(opts)
     from pathlib import Path
 
-    from lapjax import devices, driver, tracking
+    from lapjax.runs import devices, driver, tracking
 
     if Path(opts.out).exists() and not Path(opts.out).is_dir():
         raise InputError(f"--out: got {opts.out!r}, allowed a sweep directory (it is a file)")
@@ -102,7 +102,7 @@ def run(args) -> int:
     # before anything touches a device (the sweep file's validation may)
     devices.distributed_init(opts.coordinator, opts.num_processes, opts.process_id)
     _apply_precision(opts.matmul_precision)
-    from lapjax import sweep
+    from lapjax.runs import sweep
 
     spec = sweep.load(args.file)
     try:

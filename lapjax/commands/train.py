@@ -1,7 +1,7 @@
 """``lapjax train``: train DDPG/TD3 on randomized lesions (one vmapped program).
 
 One setting and its seeds; grids of hyperparameters and static choices are sweeps
-(``lapjax sweep FILE --out DIR``, :mod:`lapjax.sweep`).
+(``lapjax sweep FILE --out DIR``, :mod:`lapjax.runs.sweep`).
 
     lapjax train --preset fast --out runs/fast
     lapjax train --preset paper --seeds 2 --total-steps 60000 --set actor_lr=1e-4 --out runs/p
@@ -15,22 +15,22 @@ import sys
 
 from lapjax.errors import InputError
 
-# the names lapjax.descriptors.names() / lapjax.rewards.names() return, spelled out so that
+# the names lapjax.env.descriptors.names() / lapjax.env.rewards.names() return, spelled out so that
 # --help does not import JAX (tests/test_readme.py checks that the lists agree)
 DESCRIPTORS = ("fine", "joints", "margin", "paper20")
 REWARDS = ("log", "paper", "potential", "sparse", "tutorial")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from lapjax.presets import PRESETS
+    from lapjax.train.presets import PRESETS
 
     p.add_argument("--preset", default=None,
-                   help=f"{' | '.join(sorted(PRESETS))} (default fast; lapjax/presets.py)")
+                   help=f"{' | '.join(sorted(PRESETS))} (default fast; lapjax/train/presets.py)")
     p.add_argument("--seeds", type=int, default=None, help="number of seeds (vmapped)")
     p.add_argument("--descriptor", default=None,
-                   help=f"state descriptor: {' | '.join(DESCRIPTORS)} (lapjax.descriptors)")
+                   help=f"state descriptor: {' | '.join(DESCRIPTORS)} (lapjax.env.descriptors)")
     p.add_argument("--reward", default=None,
-                   help=f"reward: {' | '.join(REWARDS)} (lapjax.rewards)")
+                   help=f"reward: {' | '.join(REWARDS)} (lapjax.env.rewards)")
     p.add_argument("--total-steps", type=int, default=None, help="env steps per seed")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override any preset key (repeatable), e.g. --set actor_lr=3e-4")
@@ -42,13 +42,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="run directory")
     p.add_argument("--log", action="append", default=[], choices=("tensorboard", "wandb"),
                    metavar="BACKEND", help="experiment tracking, repeatable: tensorboard "
-                   "(event files in DIR/tb/) | wandb (lapjax.tracking; pip install "
+                   "(event files in DIR/tb/) | wandb (lapjax.runs.tracking; pip install "
                    "'lapjax[track]')")
 
 
 def resolve(args) -> tuple[dict, dict]:
     """(settings, grid) from the CLI flags; raises InputError on bad values."""
-    from lapjax import presets
+    from lapjax.train import presets
 
     settings = presets.preset(args.preset or "fast")
     flags = {}
@@ -71,26 +71,26 @@ def resolve(args) -> tuple[dict, dict]:
 def run(args) -> int:
     from pathlib import Path
 
-    from lapjax import training
+    from lapjax.runs import driver, rundir
 
     if Path(args.out).exists() and not Path(args.out).is_dir():
         raise InputError(f"--out: got {args.out!r}, allowed a run directory (it is a file)")
     explicit = any([args.preset, args.seeds, args.descriptor, args.reward, args.total_steps,
                     args.set])
     if args.resume and not explicit:
-        rec = training.read_run_record(args.out)
+        rec = rundir.read_run_record(args.out)
         settings, grid = dict(rec["settings"]), rec.get("grid", {})
         settings["hidden"] = tuple(settings["hidden"])
     else:
         settings, grid = resolve(args)
-    from lapjax import tracking
+    from lapjax.runs import tracking
 
     tracker = tracking.make(getattr(args, "log", None), args.out)  # missing package: exit 2
     try:
-        summary = training.run_training(settings, grid, args.out, resume=args.resume,
+        summary = driver.run_training(settings, grid, args.out, resume=args.resume,
                                         progress=not args.no_progress, tracker=tracker,
                                         fail_on_diverge=args.fail_on_diverge)
-    except training.NonFiniteLoss as e:
+    except driver.NonFiniteLoss as e:
         print(f"lapjax train: error: {e}", file=sys.stderr)
         return 1
     m = summary.get("mean", {})

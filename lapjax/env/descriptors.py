@@ -69,9 +69,9 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from lapjax import kinematics
+from lapjax.model import kinematics
 from lapjax.errors import InputError
-from lapjax.task import Measurement, MechState
+from lapjax.env.task import Measurement, MechState
 
 
 class Descriptor(NamedTuple):
@@ -175,7 +175,7 @@ _PAD = 1.01  # widening of the derived (inexact) bounds
 
 
 def workspace(params) -> Workspace:
-    """The :class:`Workspace` of an (unbatched) :class:`lapjax.env.EnvParams`."""
+    """The :class:`Workspace` of an (unbatched) :class:`lapjax.env.laparoscope.EnvParams`."""
     import numpy as np
 
     pp = params.planner

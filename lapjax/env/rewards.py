@@ -1,12 +1,12 @@
 """Reward functions by name (paper 4.3): pure ``fn(params, prev, nxt, success, terminated)``.
 
-``prev``/``nxt`` are :class:`lapjax.task.Measurement` before and after the step,
+``prev``/``nxt`` are :class:`lapjax.env.task.Measurement` before and after the step,
 ``success`` is the completion flag of this step (on target for ``hold_steps``
 consecutive steps), ``terminated`` is ``success`` (true termination; truncation is
-not termination).  Weights live in :class:`lapjax.env.EnvParams` (pytree leaves):
+not termination).  Weights live in :class:`lapjax.env.laparoscope.EnvParams` (pytree leaves):
 ``distance_weight``, ``success_bonus``, ``on_target_bonus``, ``shaping_gamma``,
 ``step_cost``.  Write ``D = (|P_f P_i| + |P_e P_l|) / D_max`` with ``D_max`` the
-per-episode bound of :func:`lapjax.task.distance_bound`, so ``D`` is in ``[0, 1]``.
+per-episode bound of :func:`lapjax.env.task.distance_bound`, so ``D`` is in ``[0, 1]``.
 
 * ``"paper"`` (the paper's reading, default): ``-w D`` on every intermediate step
   (normalised to ``[-1, 0]`` for ``w = 1``), ``+success_bonus`` (10) instead on the
@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 
 from lapjax.errors import InputError
-from lapjax.task import Measurement
+from lapjax.env.task import Measurement
 
 RewardFn = Callable[[Any, Measurement, Measurement, jax.Array, jax.Array], jax.Array]
 _REGISTRY: dict[str, RewardFn] = {}

@@ -1,6 +1,6 @@
 """The per-episode positioning task and the mechanism state the env carries.
 
-Shared by :mod:`lapjax.env`, :mod:`lapjax.descriptors` and :mod:`lapjax.rewards` so
+Shared by :mod:`lapjax.env.laparoscope`, :mod:`lapjax.env.descriptors` and :mod:`lapjax.env.rewards` so
 that descriptors and rewards stay pure functions of small dataclasses.
 
 Goal of an episode (paper 4.1): put the fixed point ``P_f`` (o4) on the projected
@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from lapjax import kinematics
+from lapjax.model import kinematics
 
 
 @struct.dataclass

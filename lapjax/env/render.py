@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from lapjax import kinematics
+from lapjax.model import kinematics
 
 
 def _points(mech) -> dict[str, np.ndarray]:

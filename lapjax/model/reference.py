@@ -3,7 +3,7 @@
 One lesion at a time: c_p by Brent's method on paper Eq. 2, every curve point by
 root finding in r along its azimuth (no closed form), m5/m6 by Brent on r(θ) = r5,
 the ellipse by ``numpy.linalg.solve`` per lesion, then the same admissibility and
-selection rules as :func:`lapjax.planner.plan` (documented there). It is the
+selection rules as :func:`lapjax.model.planner.plan` (documented there). It is the
 independent reference of the tests and the baseline of ``lapjax bench planner``;
 it shares no code with the JAX planner.
 """

@@ -11,8 +11,8 @@ laid over every device of every process.
 * processes: :func:`distributed_init` (``jax.distributed``), :func:`watch_peers` (a lost
   process ends the others), :func:`agree` (a flag of any process).
 
-The program itself (:mod:`lapjax.program`) never sees a device or a mesh; the driver
-(:mod:`lapjax.driver`) uses this module.
+The program itself (:mod:`lapjax.train.program`) never sees a device or a mesh; the driver
+(:mod:`lapjax.runs.driver`) uses this module.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 
 from lapjax.errors import InputError, LostProcess
-from lapjax.program import over_runs
+from lapjax.train.program import over_runs
 
 # =========================================================================== machine facts
 
@@ -94,7 +94,7 @@ def device_label(rec: dict) -> str:
 # The runs axis (grid points x seeds) over every device of every process: a 1-D mesh,
 # each leaf's leading axis split along it, the vmapped program run per device under
 # ``shard_map`` (no collectives: runs are independent).  The program itself
-# (:mod:`lapjax.program`) never sees a device or a mesh.
+# (:mod:`lapjax.train.program`) never sees a device or a mesh.
 
 RUNS_AXIS = "runs"
 
@@ -216,7 +216,7 @@ class ShardedProgram(NamedTuple):
 
 
 def sharded_program(trainer, mesh) -> ShardedProgram:
-    """:class:`ShardedProgram` of a :class:`lapjax.program.Trainer` (cached per process
+    """:class:`ShardedProgram` of a :class:`lapjax.train.program.Trainer` (cached per process
     on the trainer and the mesh).  Inputs: state / hyperparameters / keys sharded with
     :func:`shard_runs`, ``start_iter`` and lesion keys :func:`replicate`-d."""
     import functools

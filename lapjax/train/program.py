@@ -1,8 +1,8 @@
 """The pure training program: ``make_train(config, env)`` -> init / chunk / evaluate.
 
 Nothing here touches files, prints or knows about devices: the host driver
-(:mod:`lapjax.driver`) places the arrays, runs the chunks and writes the run directory
-(:mod:`lapjax.rundir`).  This module also turns a flat *setting* (:mod:`lapjax.presets`)
+(:mod:`lapjax.runs.driver`) places the arrays, runs the chunks and writes the run directory
+(:mod:`lapjax.runs.rundir`).  This module also turns a flat *setting* (:mod:`lapjax.train.presets`)
 into the static ``TrainConfig``, the batched ``HParams`` and the exact ``Budget``, and
 caches the jitted vmapped programs per static choice.
 
@@ -74,9 +74,9 @@ from lapjax.agents.ddpg import (
     linear_epsilon,
 )
 from lapjax.agents import her
-from lapjax import presets
+from lapjax.train import presets
 from lapjax.agents.replay import make_buffer
-from lapjax.evaluation import (
+from lapjax.train.evaluation import (
     EvalOut,
     _where_tree,
     evaluate_policy,
@@ -151,7 +151,7 @@ class HParams:
     env: PyTree  # the environment's EnvParams
     her_ratio: Array  # replay "her": probability that a sampled transition is relabeled
     # bool: the run diverged in an earlier chunk and stays frozen (None: no run did);
-    # set by the driver from its record of diverged runs (``lapjax.driver``)
+    # set by the driver from its record of diverged runs (``lapjax.runs.driver``)
     frozen: Array | None = None
 
 
@@ -442,7 +442,7 @@ def train_episode_length(settings: dict) -> int:
 def build_env(settings: dict):
     """LaparoscopeEnv from a setting's static env keys; its step limit is the training
     one (:func:`train_episode_length`), evaluation runs ``episode_length`` steps."""
-    from lapjax.env import LaparoscopeEnv
+    from lapjax.env.laparoscope import LaparoscopeEnv
 
     return LaparoscopeEnv(descriptor=settings["descriptor"], reward=settings["reward"],
                           episode_length=train_episode_length(settings))

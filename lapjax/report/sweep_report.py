@@ -4,7 +4,7 @@
     lapjax sweep report runs/shaping --json           # the same numbers as one JSON object
     lapjax sweep report runs/shaping --target 0.9 --no-plot
 
-    from lapjax.sweep_report import report
+    from lapjax.report.sweep_report import report
     res = report("runs/shaping")                      # dict; inf = censored / not reached
 
 Input is ``DIR/results.csv`` written by ``lapjax sweep``: one row per run and evaluation
@@ -16,19 +16,19 @@ runs are its seeds.  Per setting the report gives, following Agarwal et al. (202
 
 * **final success**: each seed's success rate at its last evaluation (``final = 1``),
   summarised by the interquartile mean (IQM: the mean of the middle half of the seeds,
-  :func:`lapjax.stats.iqm`) with a 95 % stratified-bootstrap confidence interval;
+  :func:`lapjax.report.stats.iqm`) with a 95 % stratified-bootstrap confidence interval;
 * **env steps to target**: each seed's env steps at its first evaluation with success
   rate >= ``target`` (default 0.95).  A seed that never gets there is *censored* (its
   value is only known to exceed its budget): it is kept as ``+inf``, never dropped, so
   the IQM is ``inf`` ("not reached") once a censored seed is in the middle half, and an
   interval end is ``inf`` when too many resamples are censored to bound that side
-  (:func:`lapjax.stats.scipy_bootstrap_ci`); JSON writes these as ``null``;
+  (:func:`lapjax.report.stats.scipy_bootstrap_ci`); JSON writes these as ``null``;
 * the number of seeds that reached the target;
 * the median over seeds of the final evaluation's median ratio of steps to target to
   the IK minimum (seeds whose policy completed no lesion have no ratio and are left out
   of this median; the count that defines it is reported);
 * a run that diverged (``diverged_at``, ``diverged_loss``: the env step and the loss;
-  :func:`lapjax.driver.run_training` froze it there) counts as success 0 at that
+  :func:`lapjax.runs.driver.run_training` froze it there) counts as success 0 at that
   evaluation and after, so it is censored for steps to target; the table names it;
 * a ranking: by final-success IQM (higher first), then env steps to target (fewer
   first, not reached last), then file order.
@@ -63,7 +63,7 @@ from pathlib import Path
 import numpy as np
 
 from lapjax import jsonout
-from lapjax import stats
+from lapjax.report import stats
 from lapjax.errors import InputError
 
 RESULTS = "results.csv"
@@ -73,7 +73,7 @@ METRIC_COLUMNS = ("env_steps", "updates", "success_rate", "median_steps_to_targe
                   "median_ratio_to_min", "total_reward", "final")
 NOT_SETTING = {"seed_offset"}  # a setting's seeds may come from several offsets
 # optional (a sweep written before they existed lacks them): the env step where a run
-# diverged and which loss, empty for a healthy run (lapjax.driver)
+# diverged and which loss, empty for a healthy run (lapjax.runs.driver)
 DIVERGED_COLUMNS = ("diverged_at", "diverged_loss")
 FIGURES = ("success_vs_env_steps.png", "final_success.png", "performance_profile.png")
 SUMMARY_FIELDS = ["rank", "setting", "group", "seeds", "final_success_iqm",

@@ -4,9 +4,9 @@
     DIR/metrics.csv    one row per finished training episode (:data:`METRIC_FIELDS`)
     DIR/eval.csv       one row per run per evaluation point (:data:`EVAL_FIELDS`)
     DIR/summary.json   final evaluation, counters, wall time and device of every run
-    DIR/curves.png     learning curves (:mod:`lapjax.curves`)
-    DIR/checkpoints/   orbax steps of the whole training state (:mod:`lapjax.checkpoint`)
-    DIR/.lock          one writer at a time (:mod:`lapjax.runlock`)
+    DIR/curves.png     learning curves (:mod:`lapjax.report.curves`)
+    DIR/checkpoints/   orbax steps of the whole training state (:mod:`lapjax.runs.checkpoint`)
+    DIR/.lock          one writer at a time (:mod:`lapjax.runs.runlock`)
 
 Both CSVs end every line in ``"\n"`` (:data:`CSV_NEWLINE`), floats as ``repr`` (shortest
 round-trip), so a resumed run rewrites them byte for byte.  :func:`load_run` and
@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 
 from lapjax.errors import InputError
-from lapjax.program import build_hparams, policy_params, program_for, run_keys
+from lapjax.train.program import build_hparams, policy_params, program_for, run_keys
 
 # run.json "format": 2 added TrainState.noise and the schedule / OU hyperparameters
 # 3 added the her_ratio hyperparameter and the layer_norm / replay "her" settings
@@ -31,7 +31,7 @@ RUN_FORMAT = 3
 
 def read_run_record(run_dir) -> dict:
     """run.json of a run directory, refusing one whose checkpoints have another layout."""
-    from lapjax import checkpoint as ckpt
+    from lapjax.runs import checkpoint as ckpt
 
     rec = ckpt.read_run_json(run_dir)
     if rec.get("format") != RUN_FORMAT:
@@ -79,7 +79,7 @@ def truncate_csv(path, n_rows: int, header: list[str]) -> None:
 
 def load_run(run_dir, step: int | None = None):
     """(settings, runs, env, program, state) of a trained run directory."""
-    from lapjax import checkpoint as ckpt
+    from lapjax.runs import checkpoint as ckpt
 
     rec = read_run_record(run_dir)
     settings = dict(rec["settings"])
@@ -88,7 +88,7 @@ def load_run(run_dir, step: int | None = None):
     env, cfg, prog = program_for(settings)
     # a checkpoint of a sharded run holds its runs padded to the device count that wrote it
     meta = ckpt.read_meta(run_dir, step)
-    diverged = meta.get("diverged", {})  # runs frozen by lapjax.driver
+    diverged = meta.get("diverged", {})  # runs frozen by lapjax.runs.driver
     hp = build_hparams(settings, env, runs, [str(r) in diverged for r in range(len(runs))])
     like = jax.eval_shape(prog.init, run_keys(runs), hp)
     saved = meta.get("padded_runs", len(runs))

@@ -9,13 +9,13 @@ import numpy as np
 
 
 def plot_plan(params, res, path: str, n_azimuth: int = 720) -> None:
-    """Draw a :class:`lapjax.planner.Plan`: top view (x–y) and side view (x–z) to ``path``."""
+    """Draw a :class:`lapjax.model.planner.Plan`: top view (x–y) and side view (x–z) to ``path``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from lapjax.planner import candidate_curve, crank_ok
+    from lapjax.model.planner import candidate_curve, crank_ok
 
     a_p, b_p, c_p = float(params.a_p), float(params.b_p), float(res.c_p)
     lesion = np.asarray(res.lesion, float)
@@ -116,7 +116,7 @@ def seed_band(ax, x, per_seed, *, center: str = "mean", label: str | None = None
     """Plot the ``center`` ("mean", "median" or "iqm") over seeds of ``per_seed`` (a list
     of equal-x series, truncated to the shortest) with a band from the minimum to the
     maximum seed; returns the line."""
-    from lapjax.stats import iqm_along
+    from lapjax.report.stats import iqm_along
 
     n = min(len(s) for s in per_seed)
     y = np.stack([np.asarray(s[:n], np.float64) for s in per_seed])

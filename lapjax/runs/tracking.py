@@ -3,7 +3,7 @@
 ``lapjax train ... --log tensorboard`` (or ``--log wandb``; repeat the flag for both) and
 the same flag of ``lapjax sweep`` log every run of the program (grid point x seed) as a
 series of its own.  Everything is written on the host, once per chunk, after the chunk's
-checkpoint, from what :func:`lapjax.driver.run_training` already gathers (the
+checkpoint, from what :func:`lapjax.runs.driver.run_training` already gathers (the
 ``metrics.csv`` / ``eval.csv`` rows and the chunk's per-iteration losses): nothing is
 added to the jitted loop.  The x axis is the run's env steps (as in the CSVs).
 
@@ -89,7 +89,7 @@ RECORD_FILE = "tracking.json"  # in the run directory: W&B run ids (kept for res
 
 
 class Tracker:
-    """What :func:`lapjax.driver.run_training` calls (on process 0): :meth:`start` once
+    """What :func:`lapjax.runs.driver.run_training` calls (on process 0): :meth:`start` once
     before the first chunk, :meth:`log_chunk` after every chunk's checkpoint,
     :meth:`close` at the end (also after an error or Ctrl-C, ``ok=False``)."""
 
@@ -192,7 +192,7 @@ def _grid(run: dict) -> list[tuple[str, Any]]:
 
 
 def _cell(v) -> str:
-    from lapjax.rundir import fmt
+    from lapjax.runs.rundir import fmt
 
     if isinstance(v, (list, tuple)):
         return "x".join(str(x) for x in v)
@@ -223,7 +223,7 @@ def chunk_points(settings: dict, n_runs: int, env_steps: int, metric_rows, eval_
     series of the module docstring); points at or before ``after`` are left out."""
     import numpy as np
 
-    from lapjax.rundir import EVAL_FIELDS
+    from lapjax.runs.rundir import EVAL_FIELDS
 
     n_env = int(settings["num_envs"])
     critic = np.asarray(chunk_out.critic_loss, np.float64).reshape(n_runs, -1)

@@ -18,7 +18,7 @@ reward, hidden sizes, num_envs, total_steps ...: their Cartesian product is the 
 
 Rules (refused with :class:`lapjax.errors.InputError` naming the key): only those five
 top-level keys; ``preset`` is required; every key of the three tables is a known setting
-key (``lapjax.presets``) and appears in one table only; ``[grid]`` holds numeric keys
+key (``lapjax.train.presets``) and appears in one table only; ``[grid]`` holds numeric keys
 (``NUMERIC`` or ``env.<field>``), each a non-empty list of numbers; ``[static]`` holds
 static keys (``STATIC`` except ``seeds``, which is the top-level key), each a non-empty
 list of distinct choices -- a numeric key is refused there, since its values belong on the
@@ -30,16 +30,16 @@ are two choices, ``(128,)`` and ``(256,)``.  Every group's resolved setting is v
 :func:`run_sweep` writes::
 
     DIR/sweep.json          the spec and every group's resolved setting
-    DIR/groups/gNNN/        each group a normal run directory (lapjax.driver): run.json,
+    DIR/groups/gNNN/        each group a normal run directory (lapjax.runs.driver): run.json,
                             metrics.csv, eval.csv, summary.json, curves.png, checkpoints/
     DIR/results.csv         one row per run x evaluation point (RESULT_FIELDS below)
     DIR/metrics.csv         every group's per-episode rows, a ``group`` column first
 
 Rerunning the same sweep into the same DIR resumes it: finished groups (``summary.json``
 written) are skipped, an interrupted group continues from its last checkpoint
-(:func:`lapjax.driver.run_training` with ``resume``), and the files end exactly as an
+(:func:`lapjax.runs.driver.run_training` with ``resume``), and the files end exactly as an
 uninterrupted sweep's.  Runs are laid over every device of every process
-(:func:`lapjax.devices.run_mesh`).
+(:func:`lapjax.runs.devices.run_mesh`).
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from lapjax import jsonout
-from lapjax import presets
+from lapjax.train import presets
 from lapjax.errors import InputError
 
 SWEEP_FORMAT = 1
@@ -210,7 +210,7 @@ def n_runs(spec: SweepSpec) -> int:
 def cell(v) -> str:
     """A setting value as a results.csv cell: tuples ``128x128``, booleans ``true`` /
     ``false``, floats their shortest round-trip repr."""
-    from lapjax.rundir import fmt
+    from lapjax.runs.rundir import fmt
 
     if isinstance(v, (list, tuple)):
         return "x".join(str(x) for x in v)
@@ -235,11 +235,11 @@ def results_header(spec: SweepSpec) -> list[str]:
 def _group_results(spec: SweepSpec, settings: dict, name: str, gdir: Path,
                    keys: list[str]) -> list[list[str]]:
     """results.csv rows of a finished group, from its run.json and eval.csv."""
-    from lapjax.program import updates_at
+    from lapjax.train.program import updates_at
 
     runs = json.loads((gdir / "run.json").read_text())["runs"]
     done = json.loads((gdir / "summary.json").read_text())["runs"]
-    # diverged_at: env step where the run diverged (empty: never; lapjax.driver)
+    # diverged_at: env step where the run diverged (empty: never; lapjax.runs.driver)
     div = [(cell(d["diverged_at"]) if d.get("diverged_at") is not None else "",
             d.get("diverged_loss") or "") for d in done]
     rows = []
@@ -262,13 +262,13 @@ def _group_metrics(name: str, gdir: Path) -> list[str]:
 
 
 def _write_header(path: Path, header: list[str]) -> None:
-    from lapjax.rundir import CSV_NEWLINE
+    from lapjax.runs.rundir import CSV_NEWLINE
 
     path.write_text(",".join(header) + CSV_NEWLINE, newline="")
 
 
 def _append_group(out: Path, spec: SweepSpec, settings: dict, i: int, keys: list[str]) -> None:
-    from lapjax.rundir import CSV_NEWLINE
+    from lapjax.runs.rundir import CSV_NEWLINE
 
     name = group_name(i)
     gdir = out / "groups" / name
@@ -327,21 +327,21 @@ def run_sweep(spec: SweepSpec, out_dir, *, progress: bool = True, mesh=None,
     group), ``done`` (all groups finished), and per group its ``name``, ``static`` choice,
     whether it was ``skipped`` (finished earlier) and its mean final ``success_rate``.
 
-    Every process of a multi-process run (:func:`lapjax.devices.distributed_init`) calls
+    Every process of a multi-process run (:func:`lapjax.runs.devices.distributed_init`) calls
     this with the same arguments; process 0 writes the sweep's files.  ``mesh`` (default
-    every device) is passed to :func:`lapjax.driver.run_training`; ``max_chunks`` stops
+    every device) is passed to :func:`lapjax.runs.driver.run_training`; ``max_chunks`` stops
     after that many chunks in this call, over all groups (tests: a killed sweep).
-    ``log``: ``--log`` backend names (:mod:`lapjax.tracking`): every run of every group
+    ``log``: ``--log`` backend names (:mod:`lapjax.runs.tracking`): every run of every group
     trained in this call is tracked, TensorBoard under ``DIR/tb/gNNN/``, one W&B run per
     lapjax run grouped by sweep and group.
     A run that diverges is frozen and recorded (``diverged_at``, ``diverged_loss`` in
     results.csv), the others go on; ``fail_on_diverge`` stops the sweep instead
-    (:func:`lapjax.driver.run_training`).
+    (:func:`lapjax.runs.driver.run_training`).
     """
     import jax
 
-    from lapjax import driver, runlock, tracking
-    from lapjax.program import budget
+    from lapjax.runs import driver, runlock, tracking
+    from lapjax.train.program import budget
 
     log = tracking.check(log)  # a missing package: refused before anything runs
     out = Path(out_dir)
@@ -438,6 +438,6 @@ def run_sweep(spec: SweepSpec, out_dir, *, progress: bool = True, mesh=None,
 
 
 def _metric_fields() -> list[str]:
-    from lapjax.rundir import METRIC_FIELDS
+    from lapjax.runs.rundir import METRIC_FIELDS
 
     return list(METRIC_FIELDS)

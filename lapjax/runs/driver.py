@@ -1,9 +1,9 @@
 """The host driver: runs a setting's program chunk by chunk and writes its run directory.
 
-:func:`run_training` is everything around the pure program (:mod:`lapjax.program`) that
+:func:`run_training` is everything around the pure program (:mod:`lapjax.train.program`) that
 touches the outside world: the run-directory lock, Ctrl-C handling at chunk boundaries,
 device placement, the progress bar, ``metrics.csv`` / ``eval.csv`` / ``summary.json``
-(:mod:`lapjax.rundir`), orbax checkpoints after every chunk and the resume that continues
+(:mod:`lapjax.runs.rundir`), orbax checkpoints after every chunk and the resume that continues
 from the last one.  Nothing here is traced.
 """
 
@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from lapjax import jsonout
-from lapjax.devices import (
+from lapjax.runs.devices import (
     RUNS_AXIS,
     Placement,
     agree,
@@ -26,8 +26,8 @@ from lapjax.devices import (
     to_host,
 )
 from lapjax.errors import InputError
-from lapjax.evaluation import EvalOut, eval_keys, summarize_eval
-from lapjax.program import (
+from lapjax.train.evaluation import EvalOut, eval_keys, summarize_eval
+from lapjax.train.program import (
     ChunkOut,
     budget,
     build_hparams,
@@ -38,7 +38,7 @@ from lapjax.program import (
     run_keys,
     run_table,
 )
-from lapjax.rundir import (
+from lapjax.runs.rundir import (
     CSV_NEWLINE,
     EVAL_FIELDS,
     METRIC_FIELDS,
@@ -297,7 +297,7 @@ def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = F
     """Train every run (grid point x seed) as one vmapped program; write DIR's files.
 
     One writer per run directory: the whole call holds ``DIR/.lock``
-    (:mod:`lapjax.runlock`); a second writer is refused with InputError naming the pid.
+    (:mod:`lapjax.runs.runlock`); a second writer is refused with InputError naming the pid.
     Ctrl-C stops at the next chunk boundary after its checkpoint and raises
     :class:`Interrupted` (a ``KeyboardInterrupt``) saying how to resume.
 
@@ -316,13 +316,13 @@ def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = F
     killed process; ``resume=True`` continues).  ``on_chunk(info)``, if given, is called
     after every chunk's checkpoint with ``env_steps`` (this chunk's, all runs), ``success``
     (episodes that ended in it) and ``eval`` (the latest mean evaluation success or None).
-    ``tracker`` (a :class:`lapjax.tracking.Tracker`, process 0 only) is started before the
+    ``tracker`` (a :class:`lapjax.runs.tracking.Tracker`, process 0 only) is started before the
     first chunk (with the env steps of the checkpoint a resume continues from), given
     every chunk's metrics.csv / eval.csv rows and host ChunkOut after its checkpoint, and
     closed at the end, also after an error.
 
     A run whose losses or weights turn non-finite is *frozen* from that iteration (the
-    program keeps its last finite state and masks its outputs, :func:`lapjax.program.
+    program keeps its last finite state and masks its outputs, :func:`lapjax.train.program.
     make_train`): one warning line on stderr names it, the other runs go on, and
     ``summary.json`` gives its ``diverged_at`` env step and ``diverged_loss``.  With one
     run, or ``fail_on_diverge``, :class:`NonFiniteLoss` stops training instead (the last
@@ -331,7 +331,7 @@ def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = F
     """
     from pathlib import Path
 
-    from lapjax import runlock
+    from lapjax.runs import runlock
 
     out = Path(out_dir)
     if resume:
@@ -365,8 +365,8 @@ def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progr
 
     import numpy as np
 
-    from lapjax import checkpoint as ckpt
-    from lapjax.presets import grid_points
+    from lapjax.runs import checkpoint as ckpt
+    from lapjax.train.presets import grid_points
 
     out = Path(out)
     writer = jax.process_index() == 0  # one process writes the files
@@ -540,7 +540,7 @@ def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progr
     if writer:
         (out / "summary.json").write_text(jsonout.dumps(summary, indent=1))
         if plot:
-            from lapjax.curves import plot_run
+            from lapjax.report.curves import plot_run
 
             plot_run(out)
     return summary
@@ -552,7 +552,7 @@ def _restore(out, prog, keys_host, hp_host, where: Placement):
     on another count the real runs are taken out and padded again."""
     from jax.sharding import NamedSharding, PartitionSpec
 
-    from lapjax import checkpoint as ckpt
+    from lapjax.runs import checkpoint as ckpt
 
     B = where.n_runs
     meta0 = ckpt.read_meta(out)
@@ -595,7 +595,7 @@ def _summary(runs, stats, counters, wall: float, diverged: dict | None = None) -
 
     mean = {k: float(np.nanmean([value(r, p, k) for r, p in enumerate(per)])) if not all(
         isinstance(p[k], float) and math.isnan(p[k]) for p in per) else math.nan for k in keys}
-    from lapjax.devices import device_record
+    from lapjax.runs.devices import device_record
 
     note = "wall_s is the wall time of the whole vmapped program (all runs together)"
     if diverged:

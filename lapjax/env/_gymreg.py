@@ -1,10 +1,10 @@
 """lapjax's gymnasium ids, registered lazily: ``import lapjax`` imports neither gymnasium
 nor JAX for it.
 
-* ``"lapjax/Laparoscope-v0"``: :class:`lapjax.gym_adapter.LaparoscopeGymEnv`, vector entry
-  point :class:`lapjax.gym_adapter.LaparoscopeVectorEnv`
+* ``"lapjax/Laparoscope-v0"``: :class:`lapjax.env.gym_adapter.LaparoscopeGymEnv`, vector entry
+  point :class:`lapjax.env.gym_adapter.LaparoscopeVectorEnv`
   (``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")``);
-* ``"lapjax/LaparoscopeGoal-v0"``: :class:`lapjax.gym_adapter.LaparoscopeGoalEnv`.
+* ``"lapjax/LaparoscopeGoal-v0"``: :class:`lapjax.env.gym_adapter.LaparoscopeGoalEnv`.
 
 gymnasium 1.x loads no plugin entry points, so the registration is done here: at once when
 gymnasium is already imported, otherwise by a one-shot import hook (a ``sys.meta_path``
@@ -21,11 +21,11 @@ import sys
 
 IDS = {
     "lapjax/Laparoscope-v0": {
-        "entry_point": "lapjax.gym_adapter:LaparoscopeGymEnv",
-        "vector_entry_point": "lapjax.gym_adapter:LaparoscopeVectorEnv",
+        "entry_point": "lapjax.env.gym_adapter:LaparoscopeGymEnv",
+        "vector_entry_point": "lapjax.env.gym_adapter:LaparoscopeVectorEnv",
     },
     "lapjax/LaparoscopeGoal-v0": {
-        "entry_point": "lapjax.gym_adapter:LaparoscopeGoalEnv",
+        "entry_point": "lapjax.env.gym_adapter:LaparoscopeGoalEnv",
     },
 }
 

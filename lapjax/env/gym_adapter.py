@@ -1,21 +1,21 @@
-"""gymnasium views of :class:`lapjax.env.LaparoscopeEnv` (optional extra ``gym``).
+"""gymnasium views of :class:`lapjax.env.laparoscope.LaparoscopeEnv` (optional extra ``gym``).
 
 Peers such as Stable-Baselines3 train on exactly the same task: the same jitted
 ``reset_fn``/``step_fn`` and params, NumPy in and out.  Registered with gymnasium by
-``import lapjax`` (:mod:`lapjax._gymreg`)::
+``import lapjax`` (:mod:`lapjax.env._gymreg`)::
 
     gymnasium.make("lapjax/Laparoscope-v0", descriptor="fine", reward="paper")
     gymnasium.make_vec("lapjax/Laparoscope-v0", num_envs=64, vectorization_mode="vector_entry_point")
     gymnasium.make("lapjax/LaparoscopeGoal-v0")                     # dict observation, HER
 
-Keyword arguments are :class:`~lapjax.env.LaparoscopeEnv`'s (``descriptor``, ``reward``,
+Keyword arguments are :class:`~lapjax.env.laparoscope.LaparoscopeEnv`'s (``descriptor``, ``reward``,
 ``episode_length`` (default 600), ``n_azimuth``, ``curve``, ``max_lesion_tries``) plus
-``params`` (an :class:`~lapjax.env.EnvParams`) and ``render_mode="rgb_array"``.
+``params`` (an :class:`~lapjax.env.laparoscope.EnvParams`) and ``render_mode="rgb_array"``.
 
 * :class:`LaparoscopeGymEnv`: one env.  ``terminated`` is completion, ``truncated`` the
   step limit (``info["truncation"]``); the observation of the final step is the terminal
   one (gymnasium's convention).  The observation space is the descriptor's bounded box
-  (:func:`lapjax.descriptors.bounds`: the true range of every feature), the action space
+  (:func:`lapjax.env.descriptors.bounds`: the true range of every feature), the action space
   ``[-1, 1]^3``.  Seeding: ``reset(seed=s)`` restarts the episode key stream at
   ``PRNGKey(s)``; later resets split it (``reset()`` before any seed: ``PRNGKey(0)``).
 * :class:`LaparoscopeVectorEnv`: ``num_envs`` envs stepped by one jitted, vmapped call,
@@ -48,9 +48,9 @@ try:
     from gymnasium.vector import AutoresetMode, VectorEnv
     from gymnasium.vector.utils import batch_space
 except ImportError as e:  # pragma: no cover - optional extra
-    raise ImportError("lapjax.gym_adapter needs gymnasium: pip install 'lapjax[gym]'") from e
+    raise ImportError("lapjax.env.gym_adapter needs gymnasium: pip install 'lapjax[gym]'") from e
 
-from lapjax import _gymreg
+from lapjax.env import _gymreg
 
 _gymreg.register()
 
@@ -112,7 +112,7 @@ class _Core:
             import jax.numpy as jnp
             from jax import flatten_util
 
-            from lapjax import kinematics
+            from lapjax.model import kinematics
 
             env = self.env
             like = jax.eval_shape(env.reset_fn, env.params, jax.random.PRNGKey(0)).pipeline_state
@@ -144,7 +144,7 @@ class _Core:
 
 
 def _core(env, env_kwargs: dict) -> _Core:
-    from lapjax.env import LaparoscopeEnv
+    from lapjax.env.laparoscope import LaparoscopeEnv
 
     if env is not None:
         key = ("env", id(env))
@@ -163,12 +163,12 @@ def _core(env, env_kwargs: dict) -> _Core:
 
 
 def _render_state(state, params) -> np.ndarray:
-    """An RGB frame (H, W, 3) uint8 of one State (the lapjax.render drawing, Agg canvas,
+    """An RGB frame (H, W, 3) uint8 of one State (the lapjax.env.render drawing, Agg canvas,
     no pyplot: the caller's matplotlib backend is left alone)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from lapjax.render import draw_state
+    from lapjax.env.render import draw_state
 
     fig = Figure(figsize=(4, 4), dpi=80)
     canvas = FigureCanvasAgg(fig)
@@ -191,7 +191,7 @@ class LaparoscopeGymEnv(gym.Env):
     def __init__(self, env=None, params=None, render_mode: str | None = None, **env_kwargs):
         import jax
 
-        from lapjax.descriptors import bounds
+        from lapjax.env.descriptors import bounds
 
         self._core = _core(env, env_kwargs)
         self.env = self._core.env
@@ -246,7 +246,7 @@ class LaparoscopeVectorEnv(VectorEnv):
 
     def __init__(self, num_envs: int = 1, env=None, params=None, render_mode: str | None = None,
                  **env_kwargs):
-        from lapjax.descriptors import bounds
+        from lapjax.env.descriptors import bounds
 
         if int(num_envs) < 1:
             raise ValueError(f"num_envs: got {num_envs!r}, allowed >= 1")
@@ -327,7 +327,7 @@ class LaparoscopeGoalEnv(LaparoscopeGymEnv):
     """
 
     def __init__(self, env=None, params=None, render_mode: str | None = None, **env_kwargs):
-        from lapjax.descriptors import workspace
+        from lapjax.env.descriptors import workspace
 
         super().__init__(env, params, render_mode, **env_kwargs)
         if int(np.asarray(self.params.hold_steps)) != 1:

@@ -69,7 +69,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from lapjax.abdomen import inside_abdomen, safe_sqrt, solve_c_p
+from lapjax.model.abdomen import inside_abdomen, safe_sqrt, solve_c_p
 from lapjax.errors import InputError
 
 _TIE_TOL = 1e-4  # rad; β values within this of the minimum are ties

@@ -2,14 +2,14 @@
 
 :func:`ik_action` reads the goal pose's two IK solutions from the episode's task,
 picks the elbow branch that needs fewer steps from the current joints
-(:func:`lapjax.kinematics.steps_between`) and moves every joint straight toward it
+(:func:`lapjax.model.kinematics.steps_between`) and moves every joint straight toward it
 along its shortest way round, each increment clipped to the per-step limit.  The
 branch is re-chosen every step; the remaining step count of the chosen branch falls
 by exactly one per step and no branch's count can fall faster, so the controller
-reaches the exact goal pose in :func:`lapjax.kinematics.min_steps` steps, the lower
+reaches the exact goal pose in :func:`lapjax.model.kinematics.min_steps` steps, the lower
 bound of every policy for the exact pose.  With the 5 mm tolerances it often
 completes a little earlier (the env measures completion, not the exact pose; up to
-6 steps near a folded elbow); :func:`lapjax.kinematics.lower_bound_steps` is the
+6 steps near a folded elbow); :func:`lapjax.model.kinematics.lower_bound_steps` is the
 strict (loose) bound for completion that no policy can beat.
 
 :func:`rollout` plays any stateless policy ``policy(params, state) -> action`` for a
@@ -28,7 +28,7 @@ import lapjax._brax  # noqa: F401  (first: brax import noise -> stderr)
 from brax.envs.base import State
 from flax import struct
 
-from lapjax import kinematics
+from lapjax.model import kinematics
 
 
 def ik_action(params, state: State) -> jax.Array:

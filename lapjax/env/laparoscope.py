@@ -6,7 +6,7 @@ Each episode (``reset``):
    ``x, y in [-0.08, 0.08] m``, ``z in [0, 0.08] m``: inside the paper patient's
    abdomen, below the body-thickness plane ``z = h = 0.12 m`` where the organs lie,
    and around the paper's example lesion (0.035, 0.02, 0.03));
-2. runs the jitted planner (:func:`lapjax.planner.plan`) for incision, base and axis;
+2. runs the jitted planner (:func:`lapjax.model.planner.plan`) for incision, base and axis;
    a draw is accepted when the plan is feasible, the goal pose is reachable by the
    3-R chain (analytic IK) and ``L > 1 mm``; rejected draws are redrawn inside a
    ``lax.while_loop`` of at most ``max_lesion_tries`` tries (static).  If every try
@@ -17,7 +17,7 @@ Each episode (``reset``):
 Each ``step``: the action (3,) is clipped to ``[-1, 1]`` (the actor's tanh output;
 NaN is read as 0) and scaled by ``max_step`` (0.05 rad per control step) into joint
 increments; joints wrap to ``[-pi, pi)``.  Then, with ``d_f = |P_f P_i|`` and
-``d_e = |P_e P_l|`` (projected points, :mod:`lapjax.task`):
+``d_e = |P_e P_l|`` (projected points, :mod:`lapjax.env.task`):
 
 * on target: ``d_f < tol_fixed_point`` and ``d_e < tol_tip`` (5 mm each);
 * completion (``info["success"]``): on target for ``hold_steps`` consecutive steps.
@@ -57,12 +57,12 @@ from brax import envs as brax_envs
 from brax.envs.base import Env, State
 from flax import struct
 
-from lapjax import descriptors as _descriptors
-from lapjax import kinematics
-from lapjax import rewards as _rewards
+from lapjax.env import descriptors as _descriptors
+from lapjax.model import kinematics
+from lapjax.env import rewards as _rewards
 from lapjax.errors import InputError
-from lapjax.planner import PlannerParams, plan
-from lapjax.task import MechState, Task, distance_bound, measure
+from lapjax.model.planner import PlannerParams, plan
+from lapjax.env.task import MechState, Task, distance_bound, measure
 
 _MIN_SCOPE_LENGTH = 1e-3  # m; below this the goal heading is ill-defined
 
@@ -274,7 +274,7 @@ class LaparoscopeEnv(Env):
         episode's goal replaced by ``goal``: the observation and :meth:`step_fn`'s result
         for the relabeled task.  A relabeled state starts its hold count at 0 (the count
         under the new goal is not stored), so relabeling is exact for ``hold_steps = 1``
-        (the paper's reading; ``lapjax.presets`` refuses HER otherwise)."""
+        (the paper's reading; ``lapjax.train.presets`` refuses HER otherwise)."""
         task = jax.tree.map(lambda a, b: jnp.where(relabeled, a, b),
                             self.with_goal(mech.task, goal), mech.task)
         mech = mech.replace(task=task, hold=jnp.where(relabeled, 0, mech.hold).astype(jnp.int32))

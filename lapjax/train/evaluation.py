@@ -5,7 +5,7 @@
 inside one ``lax.while_loop`` (jittable, vmappable over runs).  Per lesion it returns
 success, steps to target (episode length; the step limit when not reached), total
 reward and the kinematic baseline's minimum step count of that reset state
-(:func:`lapjax.kinematics.min_steps`, via ``State.info["min_steps"]``).
+(:func:`lapjax.model.kinematics.min_steps`, via ``State.info["min_steps"]``).
 ``summarize_eval`` turns that into success rate, median/p90 steps to target over the
 successful episodes and the median/p90 of their per-lesion ratio to the minimum.
 
@@ -49,7 +49,7 @@ def _where_tree(mask: Array, a: PyTree, b: PyTree) -> PyTree:
 def min_steps_fn(env):
     """The env's kinematic-baseline minimum steps of a reset state, if it offers one:
     ``env.min_steps(params, state)``, else ``State.info["min_steps"]`` (LaparoscopeEnv,
-    from :func:`lapjax.kinematics.min_steps`), else None."""
+    from :func:`lapjax.model.kinematics.min_steps`), else None."""
     if hasattr(env, "min_steps"):
         return env.min_steps
     return lambda params, state: state.info.get("min_steps", jnp.float32(jnp.nan))

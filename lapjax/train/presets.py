@@ -5,8 +5,8 @@ A *setting* is one flat ``dict`` of ``key -> value``.  Keys are of three kinds:
 * **static** (:data:`STATIC`): structure -- network shape, descriptor, reward name,
   buffer and batch size, env counts, budget.  Changing one compiles a new program.
 * **numeric** (:data:`NUMERIC`): hyperparameters that become array leaves of
-  :class:`lapjax.program.HParams`; a sweep grid over them is a vmapped axis.
-* ``env.<field>``: a numeric field of :class:`lapjax.env.EnvParams` (reward weights:
+  :class:`lapjax.train.program.HParams`; a sweep grid over them is a vmapped axis.
+* ``env.<field>``: a numeric field of :class:`lapjax.env.laparoscope.EnvParams` (reward weights:
   ``env.success_bonus``, ``env.distance_weight``, ...).  The task defaults
   (tolerances, joint step, initial joints) stay as they are in both presets.
 
@@ -20,7 +20,7 @@ Three presets (:data:`PRESETS`):
   ``her_ratio`` 0.8, :mod:`lapjax.agents.her`), 3-step returns (``n_step`` 3), LayerNorm
   critics, update-to-data ratio 2 (32 updates per vector step of 16 envs), 128x128, the
   Polyak-averaged actor evaluated (``eval_actor = "target"``), the ``"log"`` reward
-  (:mod:`lapjax.rewards`) with an action cost (``env.action_cost`` 0.05), 100k env steps
+  (:mod:`lapjax.env.rewards`) with an action cost (``env.action_cost`` 0.05), 100k env steps
   (2,000 of warm-up); the sample-efficiency preset (``lapjax bench sample-efficiency``).
 
 What each was measured at, what was tried before it and with which command:
@@ -127,7 +127,7 @@ FAST: dict = {
 
 EFFICIENT: dict = {
     **FAST,
-    "reward": "log",  # the paper reward on a log-distance scale (lapjax.rewards)
+    "reward": "log",  # the paper reward on a log-distance scale (lapjax.env.rewards)
     "env.action_cost": 0.05,  # - 0.05 * mean(a^2) per step: damps the +a/-a chatter at the goal
     "replay": "her",
     "her_ratio": 0.8,
@@ -188,7 +188,7 @@ def canonical(s: dict) -> dict:
 
 def env_fields() -> list[str]:
     """Numeric EnvParams fields settable as ``env.<field>``."""
-    from lapjax.env import EnvParams
+    from lapjax.env.laparoscope import EnvParams
 
     return [f for f in EnvParams.__dataclass_fields__ if f != "planner"]
 
@@ -294,13 +294,13 @@ def validate(s: dict) -> dict:
             f"action_layer: got {s['action_layer']}, allowed 0..{len(s['hidden'])} (len(hidden))"
         )
     if "descriptor" in s:
-        from lapjax import descriptors
+        from lapjax.env import descriptors
 
         if s["descriptor"] not in descriptors.names():
             raise InputError(f"--descriptor: got {s['descriptor']!r}, allowed "
                              f"{', '.join(descriptors.names())}")
     if "reward" in s:
-        from lapjax import rewards
+        from lapjax.env import rewards
 
         if s["reward"] not in rewards.names():
             raise InputError(f"--reward: got {s['reward']!r}, allowed {', '.join(rewards.names())}")
@@ -354,7 +354,7 @@ def _each(v) -> list:
 def _env_default(field: str):
     import inspect
 
-    from lapjax.env import EnvParams
+    from lapjax.env.laparoscope import EnvParams
 
     return inspect.signature(EnvParams.create).parameters[field].default
 
@@ -409,8 +409,8 @@ def _check_lesion_box(s: dict) -> None:
     (every corner strictly inside the ellipsoid of :meth:`PlannerParams.paper`)."""
     if "env.lesion_low" not in s and "env.lesion_high" not in s:
         return
-    from lapjax.abdomen import solve_c_p
-    from lapjax.planner import PlannerParams
+    from lapjax.model.abdomen import solve_c_p
+    from lapjax.model.planner import PlannerParams
 
     p = PlannerParams.paper()
     a, b, h, v = (float(getattr(p, k)) for k in ("a_p", "b_p", "h", "gas_volume"))
