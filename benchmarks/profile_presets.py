@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lapjax.train import presets
+from lapjax.train import presets, settings
 from lapjax.train.evaluation import eval_keys
 from lapjax.train.program import (budget, build_hparams, chunk_program, policy_params, program_for,
                             run_keys, updates_at)
@@ -73,13 +73,13 @@ def main(argv=None):
     base = presets.apply_overrides(presets.preset(a.preset), presets.parse_sets(a.set)) \
         if a.set else presets.preset(a.preset)
     base["seeds"] = 1
-    presets.validate(base)
+    settings.validate(base)
     n = base["num_envs"]
     after_warmup = -(-base["warmup_steps"] // n) + 1
     res = {"preset": a.preset, "iters": a.iters, "num_envs": n,
            "updates_per_iter": base["updates_per_iter"], "device": str(jax.devices()[0])}
     cases = {"full": (base, after_warmup),
-             "no-updates": ({**base, "warmup_steps": presets.INT_MAX // 2}, 0)}
+             "no-updates": ({**base, "warmup_steps": settings.INT_MAX // 2}, 0)}
     if base.get("n_step", 1) > 1:
         cases["1-step"] = ({**base, "n_step": 1}, after_warmup)
     if base["replay"] == "her":

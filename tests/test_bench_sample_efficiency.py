@@ -34,7 +34,7 @@ SMOKE_METHODS = ["efficient", "paper-d1", "sac"]
 
 def test_every_method_has_a_valid_setting():
     """The methods the smoke run leaves out: each lapjax method's full and smoke settings
-    validate (presets.validate inside method_settings) and differ from ``efficient`` in
+    validate (settings.validate inside method_settings) and differ from ``efficient`` in
     exactly its ablation's keys; each peer has smoke hyperparameters."""
     assert len(set(se.ALL_METHODS)) == len(se.ALL_METHODS)
     kw = dict(seeds=2, eval_every=1000, eval_n=16, lesion_seed=0)
@@ -151,7 +151,7 @@ def test_summary_censors_unreached_seeds():
 
 
 def test_one_step_ablation_equals_a_setting_recorded_before_n_step_existed():
-    """``n_step`` at its default is left out of a run's settings (presets.canonical), so
+    """``n_step`` at its default is left out of a run's settings (settings.canonical), so
     a result file written before the key existed is still recognised as that setting;
     the preset's own 3-step setting differs from it in exactly that key."""
     kw = dict(seeds=5, eval_every=10_000, eval_n=1000, lesion_seed=0)

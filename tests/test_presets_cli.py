@@ -2,7 +2,7 @@
 
 import pytest
 
-from lapjax.train import presets
+from lapjax.train import presets, settings
 from lapjax.cli import main
 from lapjax.errors import InputError
 
@@ -38,7 +38,7 @@ def test_action_smoothing_settings_are_checked():
     with pytest.raises(InputError, match="smooth_temporal: got 0.5, allowed 0 unless action_smoothing"):
         presets.apply_overrides(presets.preset("fast"), {"smooth_temporal": 0.5})
     with pytest.raises(InputError, match="smooth_spatial: got"):
-        presets.validate({**presets.preset("fast"), "smooth_spatial": [0.0, 0.1]})  # a grid
+        settings.validate({**presets.preset("fast"), "smooth_spatial": [0.0, 0.1]})  # a grid
     with pytest.raises(InputError, match="action_smoothing: got true with batch_norm"):
         presets.apply_overrides(presets.preset("paper"), {"action_smoothing": True})
 

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from lapjax.train import presets
+from lapjax.train import presets, settings
 from lapjax.env.laparoscope import LaparoscopeEnv
 from lapjax.errors import InputError
 from lapjax.train.evaluation import eval_keys, evaluate_policy
@@ -22,7 +22,7 @@ TRAIN_LEN = 12
 def trained():
     s = tiny_settings(train_episode_length=TRAIN_LEN, seeds=1, total_steps=240,
                       chunk_steps=240)
-    presets.validate(s)
+    settings.validate(s)
     env, cfg, prog = program_for(s)
     runs = [{"seed": 0}]
     hp = jax.tree.map(lambda x: x[0], build_hparams(s, env, runs))
@@ -74,11 +74,11 @@ def test_evaluation_runs_the_full_horizon(trained):
 def test_train_episode_length_is_checked():
     with pytest.raises(InputError, match=r"train_episode_length: got 700, allowed 0 .*"
                                          r"1 \.\. episode_length \(600\)"):
-        presets.validate(presets.apply_overrides(presets.preset("fast"),
+        settings.validate(presets.apply_overrides(presets.preset("fast"),
                                                  {"train_episode_length": 700}))
     with pytest.raises(InputError, match=r"n_step: got 8, allowed 1 \.\. train_episode_length \(5\)"):
-        presets.validate(presets.apply_overrides(presets.preset("efficient"),
+        settings.validate(presets.apply_overrides(presets.preset("efficient"),
                                                  {"train_episode_length": 5, "n_step": 8}))
     ok = presets.apply_overrides(presets.preset("efficient"), {"train_episode_length": 100,
                                                                "buffer_size": 3216})
-    presets.validate(ok)  # (2 * 100 + 1) * 16 = 3216: the training length sizes the buffer
+    settings.validate(ok)  # (2 * 100 + 1) * 16 = 3216: the training length sizes the buffer

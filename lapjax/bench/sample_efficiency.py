@@ -63,6 +63,7 @@ from pathlib import Path
 
 from lapjax import jsonout
 from lapjax.train import presets
+from lapjax.train import settings as settings_table
 from lapjax.errors import InputError
 
 # one change each against the efficient preset (two for the ratio rows)
@@ -150,7 +151,7 @@ def run_settings(settings: dict, *, seeds: int, eval_every: int, eval_n: int,
                  lesion_seed: int) -> dict:
     """The setting a lapjax method is trained with: the method's, with the protocol's
     seeds, evaluation set and chunk length (one chunk per evaluation)."""
-    return presets.canonical(presets.apply_overrides(settings, {
+    return settings_table.canonical(presets.apply_overrides(settings, {
         "seeds": seeds, "chunk_steps": max(settings["num_envs"], eval_every),
         "eval_n": eval_n, "lesion_seed": lesion_seed}))
 

@@ -54,6 +54,7 @@ from pathlib import Path
 
 from lapjax import jsonout
 from lapjax.train import presets
+from lapjax.train import settings as table
 from lapjax.errors import InputError
 
 SWEEP_FORMAT = 1
@@ -124,29 +125,29 @@ def spec_from_dict(d: dict) -> SweepSpec:
     base = presets.apply_overrides(presets.preset(name), fixed, flag="[set]")
     if seeds is None:
         seeds = base["seeds"]
-    known = presets.STATIC | presets.NUMERIC
+    known = table.STATIC | table.NUMERIC
 
     grid = {}
     for k, v in tables["grid"].items():
-        if k in presets.STATIC:
+        if k in table.STATIC:
             raise InputError(f"[grid] {k}: got a static key, allowed numeric hyperparameters "
                              "or env.<field> (one vmapped axis); static choices go in [static]")
         if k not in known and not k.startswith("env."):
             raise InputError(f"[grid] {k}: got an unknown key, allowed "
-                             f"{', '.join(sorted(presets.NUMERIC))} or env.<EnvParams field>")
+                             f"{', '.join(sorted(table.NUMERIC))} or env.<EnvParams field>")
         if not isinstance(v, list) or not v or not all(_is_number(x) for x in v):
             raise InputError(f"[grid] {k}: got {v!r}, allowed a non-empty list of numbers")
         grid[k] = [float(x) for x in v]
     static = {}
     for k, v in tables["static"].items():
-        if k in presets.NUMERIC or k.startswith("env."):
+        if k in table.NUMERIC or k.startswith("env."):
             raise InputError(f"[static] {k}: got a numeric hyperparameter, allowed static keys; "
                              "numeric values go in [grid] (one vmapped axis, one compile)")
         if k == "seeds":
             raise InputError("[static] seeds: got it in [static], allowed the top-level seeds")
         if k not in known:
             raise InputError(f"[static] {k}: got an unknown key, allowed "
-                             f"{', '.join(sorted(presets.STATIC - {'seeds'}))}")
+                             f"{', '.join(sorted(table.STATIC - {'seeds'}))}")
         if not isinstance(v, list) or not v:
             raise InputError(f"[static] {k}: got {v!r}, allowed a non-empty list of choices")
         if any(x == y for x, y in itertools.combinations(v, 2)):
@@ -191,7 +192,7 @@ def groups(spec: SweepSpec) -> list[dict]:
     out = []
     for choice in group_choices(spec):
         s = presets.apply_overrides(base, choice, flag="[static]")
-        presets.validate({**s, **spec.grid})  # every grid value against this group
+        table.validate({**s, **spec.grid})  # every grid value against this group
         out.append(s)
     return out
 

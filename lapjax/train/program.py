@@ -74,7 +74,7 @@ from lapjax.agents.ddpg import (
     linear_epsilon,
 )
 from lapjax.agents import her
-from lapjax.train import presets
+from lapjax.train import settings as table
 from lapjax.agents.replay import make_buffer
 from lapjax.train.evaluation import (
     EvalOut,
@@ -477,25 +477,15 @@ def budget(settings: dict) -> Budget:
 
 
 def build_config(settings: dict) -> TrainConfig:
-    """The static TrainConfig of a (validated) setting: chunks of ``chunk_iters =
+    """The static TrainConfig of a (validated) setting: the table's ``network`` and
+    ``config`` keys (:mod:`lapjax.train.settings`), chunks of ``chunk_iters =
     chunk_steps // num_envs`` iterations, ``n_chunks`` of them.  The exact budget (a
     shorter last chunk) is :func:`budget`; ``TrainConfig.total_iters`` is an upper bound."""
     b = budget(settings)
-    n, chunk_iters, n_chunks = settings["num_envs"], b.chunk_iters, b.n_chunks
-    spec = NetworkSpec(hidden=tuple(settings["hidden"]), action_layer=settings["action_layer"],
-                       batch_norm=settings["batch_norm"], init=settings["init"],
-                       td3=settings["td3"], policy_delay=settings["policy_delay"],
-                       layer_norm=settings.get("layer_norm", False),
-                       action_smoothing=settings.get("action_smoothing", False))
-    return TrainConfig(
-        network=spec, exploration=settings["exploration"], num_envs=n,
-        batch_size=settings["batch_size"], buffer_size=settings["buffer_size"],
-        replay=settings["replay"], updates_per_iter=settings["updates_per_iter"],
-        update_every=settings["update_every"], warmup_steps=settings["warmup_steps"],
-        chunk_iters=chunk_iters, n_chunks=n_chunks, task_pool=settings.get("task_pool", 0),
-        n_step=settings.get("n_step", TrainConfig.n_step),
-        run_block=run_block(settings),
-    )
+    spec = NetworkSpec(**{k: table.value(settings, k) for k in table.keys_to("network")})
+    config = {k: table.value(settings, k) for k in table.keys_to("config")}
+    config["run_block"] = run_block(settings)
+    return TrainConfig(network=spec, chunk_iters=b.chunk_iters, n_chunks=b.n_chunks, **config)
 
 
 #: ``run_block = 0`` (auto): the block of runs vmapped together on each backend.  CPU: 1
@@ -514,11 +504,6 @@ def run_block(settings: dict) -> int:
     return AUTO_RUN_BLOCK.get(jax.default_backend(), AUTO_RUN_BLOCK_ACCELERATOR)
 
 
-_UPDATE_KEYS = ("actor_lr", "critic_lr", "tau", "gamma", "critic_l1", "critic_l2", "actor_l2",
-                "target_noise", "target_noise_clip", "smooth_temporal", "smooth_spatial",
-                "smooth_sigma")
-
-
 def run_table(settings: dict, grid_pts: list[dict]) -> list[dict]:
     """One row per vmapped run: grid point values (innermost: seeds
     ``seed_offset .. seed_offset + S - 1``)."""
@@ -535,13 +520,12 @@ def build_hparams(settings: dict, env, runs: list[dict],
     """Batched HParams (leading axis = run) from the setting and each run's grid point;
     ``frozen[r]`` marks run ``r`` as diverged (it stays frozen, ``HParams.frozen``)."""
     def val(run, k):
-        if k in run:  # a grid key may be absent from settings
-            return run[k]
-        # a run.json written before a key existed lacks it: the presets' default holds
-        return settings[k] if k in settings else presets.PAPER[k]
+        # a grid key may be absent from settings; a run.json written before a key
+        # existed lacks it: the table's default holds
+        return run[k] if k in run else table.value(settings, k)
 
     f32 = lambda k: jnp.asarray([val(r, k) for r in runs], jnp.float32)  # noqa: E731
-    upd = UpdateHParams(**{k: f32(k) for k in _UPDATE_KEYS})
+    upd = UpdateHParams(**{k: f32(k) for k in table.keys_to("update")})
     B = len(runs)
     env_p = jax.tree.map(lambda x: jnp.broadcast_to(x, (B,) + jnp.shape(x)), env.params)
     fields = {k[4:] for k in settings if k.startswith("env.")}
@@ -551,12 +535,9 @@ def build_hparams(settings: dict, env, runs: list[dict],
         vals = jnp.asarray([val(r, "env." + fld) for r in runs], old.dtype)
         env_p = env_p.replace(**{fld: jnp.broadcast_to(
             vals.reshape((B,) + (1,) * (old.ndim - 1)), old.shape)})
-    return HParams(update=upd, eps_start=f32("eps_start"), eps_end=f32("eps_end"),
-                   eps_decay_episodes=f32("eps_decay_episodes"), noise_std=f32("noise_std"),
-                   lr_final=f32("lr_final"), noise_final=f32("noise_final"),
-                   ou_theta=f32("ou_theta"),
+    return HParams(update=upd, **{k: f32(k) for k in table.keys_to("hparams")},
                    horizon=jnp.full((B,), budget(settings).total_iters, jnp.float32),
-                   env=env_p, her_ratio=f32("her_ratio"),
+                   env=env_p,
                    frozen=jnp.asarray(frozen if frozen is not None else [False] * B, bool))
 
 
