@@ -249,7 +249,7 @@ def test_second_writer_is_refused_and_a_stale_lock_is_taken_over(uninterrupted, 
     shutil.copytree(full, out)
     before = _tree_bytes(out)
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from lapjax import runlock; "
+        [sys.executable, "-c", "import sys, time; from lapjax.runs import runlock; "
          "runlock.acquire(sys.argv[1]); print('locked', flush=True); time.sleep(300)", str(out)],
         stdout=subprocess.PIPE, text=True)
     try:

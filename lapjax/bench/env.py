@@ -179,30 +179,28 @@ def _best(fn, repeats):
     return best, out
 
 
-def measure(sizes, steps, loop_envs, numpy_max, repeats, log=None):
-    """Run the three benchmarks; returns the result dict (host-side driver)."""
+def _make_jax_run(env, params, steps):
+    """A jitted ``run(states, actions)``: ``steps`` vmapped env steps in one ``lax.scan``."""
+    import jax
+
+    @jax.jit
+    def run(states, actions):
+        def body(s, _):
+            s = jax.vmap(env.step_fn, (None, 0, 0))(params, s, actions)
+            return s, None
+
+        return jax.lax.scan(body, states, None, length=steps)[0]
+
+    return run
+
+
+def _reset_tasks(env, params, n_all):
+    """``n_all`` reset env states (the first ``RESET_MAX`` planned, then repeated) and
+    fixed random actions in [-1, 1]."""
     import jax
     import jax.numpy as jnp
 
-    from lapjax.env.laparoscope import LaparoscopeEnv
-
-    env = LaparoscopeEnv()
-    params = env.params
-    rows = []
     reset_b = jax.jit(jax.vmap(env.reset_fn, (None, 0)))
-
-    def make_run(n):
-        @jax.jit
-        def run(states, actions):
-            def body(s, _):
-                s = jax.vmap(env.step_fn, (None, 0, 0))(params, s, actions)
-                return s, None
-
-            return jax.lax.scan(body, states, None, length=steps)[0]
-
-        return run
-
-    n_all = max(max(sizes), loop_envs)
     n_reset = min(n_all, RESET_MAX)
     states_all = reset_b(params, jax.random.split(jax.random.PRNGKey(0), n_reset))
     if n_all > n_reset:  # repeat the planned tasks (the step's cost does not depend on them)
@@ -210,55 +208,68 @@ def measure(sizes, steps, loop_envs, numpy_max, repeats, log=None):
         states_all = jax.tree.map(lambda x: x[idx], states_all)
     states_all = jax.block_until_ready(states_all)
     actions_all = jax.random.uniform(jax.random.PRNGKey(1), (n_all, 3), jnp.float32, -1.0, 1.0)
-    for n in sorted(set(sizes) | {loop_envs}):
-        states = jax.tree.map(lambda x: x[:n], states_all)
-        actions = actions_all[:n]
-        arr = _task_arrays(states)
-        if n in sizes:
-            run = make_run(n)
-            jax.block_until_ready(run(states, actions))  # compile
-            dt, final = _best(lambda: jax.block_until_ready(run(states, actions)), repeats)
-            rows.append({"impl": "jax", "n_envs": n, "steps": steps, "seconds": dt, "steps_per_s": n * steps / dt})
-            q_jax = np.asarray(final.pipeline_state.q)
-            if log:
-                log(f"jax        N={n:>6}: {n * steps / dt:,.0f} steps/s")
-            if n <= numpy_max:
-                a = np.asarray(actions)
+    return states_all, actions_all
 
-                def np_run():
-                    venv = NumpyVecEnv(arr["q"], np.asarray(states.pipeline_state.t), np.asarray(states.pipeline_state.hold),
-                                       arr["base"], arr["incision"], arr["lesion"], arr["scope"], arr["heading"],
-                                       arr["links"], arr["norm"], params, env.episode_length)
-                    for _ in range(steps):
-                        venv.step(a)
-                    return venv
 
-                dt, venv = _best(np_run, repeats)
-                err = float(np.max(np.abs(_wrap(venv.q.astype(np.float64) - q_jax))))
-                rows.append({"impl": "numpy-vec", "n_envs": n, "steps": steps, "seconds": dt,
-                             "steps_per_s": n * steps / dt, "max_abs_dq_vs_jax": err})
-                if log:
-                    log(f"numpy-vec  N={n:>6}: {n * steps / dt:,.0f} steps/s (max |dq| vs jax {err:.1e})")
-        if n == loop_envs:
-            a = np.asarray(actions, np.float64)
-            loop_steps = max(1, min(steps, 20000 // max(n, 1)))
+def _bench_jax(env, params, states, actions, n, steps, repeats, rows, log):
+    """(a) time the jax scan on ``n`` envs, append its row; returns the final joints."""
+    import jax
 
-            def loop_run():
-                envs = [TutorialArmEnv(arr["q"][i], arr["base"][i], arr["incision"][i], arr["lesion"][i],
-                                       arr["scope"][i], arr["heading"][i], arr["links"][i], arr["norm"][i],
-                                       params, env.episode_length) for i in range(n)]
-                t0 = time.perf_counter()
-                for _ in range(loop_steps):
-                    for i, e in enumerate(envs):
-                        e.step(a[i])
-                return time.perf_counter() - t0
+    run = _make_jax_run(env, params, steps)
+    jax.block_until_ready(run(states, actions))  # compile
+    dt, final = _best(lambda: jax.block_until_ready(run(states, actions)), repeats)
+    rows.append({"impl": "jax", "n_envs": n, "steps": steps, "seconds": dt, "steps_per_s": n * steps / dt})
+    q_jax = np.asarray(final.pipeline_state.q)
+    if log:
+        log(f"jax        N={n:>6}: {n * steps / dt:,.0f} steps/s")
+    return q_jax
 
-            dt = min(loop_run() for _ in range(repeats))
-            rows.append({"impl": "python-loop", "n_envs": n, "steps": loop_steps, "seconds": dt,
-                         "steps_per_s": n * loop_steps / dt})
-            if log:
-                log(f"python-loop N={n:>5}: {n * loop_steps / dt:,.0f} steps/s")
 
+def _bench_numpy(env, params, states, actions, arr, q_jax, n, steps, repeats, rows, log):
+    """(b) time NumpyVecEnv on ``n`` envs and append its row (with the max joint
+    difference from the jax result ``q_jax``)."""
+    a = np.asarray(actions)
+
+    def np_run():
+        venv = NumpyVecEnv(arr["q"], np.asarray(states.pipeline_state.t), np.asarray(states.pipeline_state.hold),
+                           arr["base"], arr["incision"], arr["lesion"], arr["scope"], arr["heading"],
+                           arr["links"], arr["norm"], params, env.episode_length)
+        for _ in range(steps):
+            venv.step(a)
+        return venv
+
+    dt, venv = _best(np_run, repeats)
+    err = float(np.max(np.abs(_wrap(venv.q.astype(np.float64) - q_jax))))
+    rows.append({"impl": "numpy-vec", "n_envs": n, "steps": steps, "seconds": dt,
+                 "steps_per_s": n * steps / dt, "max_abs_dq_vs_jax": err})
+    if log:
+        log(f"numpy-vec  N={n:>6}: {n * steps / dt:,.0f} steps/s (max |dq| vs jax {err:.1e})")
+
+
+def _bench_loop(env, params, actions, arr, n, steps, repeats, rows, log):
+    """(c) time the per-env TutorialArmEnv loop on ``n`` envs and append its row."""
+    a = np.asarray(actions, np.float64)
+    loop_steps = max(1, min(steps, 20000 // max(n, 1)))
+
+    def loop_run():
+        envs = [TutorialArmEnv(arr["q"][i], arr["base"][i], arr["incision"][i], arr["lesion"][i],
+                               arr["scope"][i], arr["heading"][i], arr["links"][i], arr["norm"][i],
+                               params, env.episode_length) for i in range(n)]
+        t0 = time.perf_counter()
+        for _ in range(loop_steps):
+            for i, e in enumerate(envs):
+                e.step(a[i])
+        return time.perf_counter() - t0
+
+    dt = min(loop_run() for _ in range(repeats))
+    rows.append({"impl": "python-loop", "n_envs": n, "steps": loop_steps, "seconds": dt,
+                 "steps_per_s": n * loop_steps / dt})
+    if log:
+        log(f"python-loop N={n:>5}: {n * loop_steps / dt:,.0f} steps/s")
+
+
+def _ratios(rows, sizes, loop_envs):
+    """Per size in ``sizes``: jax's rate over numpy-vec's and over the python loop's."""
     rate = {(r["impl"], r["n_envs"]): r["steps_per_s"] for r in rows}
     loop_rate = rate.get(("python-loop", loop_envs))
     ratios = []
@@ -267,6 +278,31 @@ def measure(sizes, steps, loop_envs, numpy_max, repeats, log=None):
         v = rate.get(("numpy-vec", n))
         ratios.append({"n_envs": n, "jax_over_numpy_vec": (j / v) if v else None,
                        "jax_over_python_loop": (j / loop_rate) if loop_rate else None})
+    return ratios
+
+
+def measure(sizes, steps, loop_envs, numpy_max, repeats, log=None):
+    """Run the three benchmarks; returns the result dict (host-side driver)."""
+    import jax
+
+    from lapjax.env.laparoscope import LaparoscopeEnv
+
+    env = LaparoscopeEnv()
+    params = env.params
+    rows = []
+    states_all, actions_all = _reset_tasks(env, params, max(max(sizes), loop_envs))
+    for n in sorted(set(sizes) | {loop_envs}):
+        states = jax.tree.map(lambda x: x[:n], states_all)
+        actions = actions_all[:n]
+        arr = _task_arrays(states)
+        if n in sizes:
+            q_jax = _bench_jax(env, params, states, actions, n, steps, repeats, rows, log)
+            if n <= numpy_max:
+                _bench_numpy(env, params, states, actions, arr, q_jax, n, steps, repeats, rows, log)
+        if n == loop_envs:
+            _bench_loop(env, params, actions, arr, n, steps, repeats, rows, log)
+
+    ratios = _ratios(rows, sizes, loop_envs)
     from lapjax.runs.devices import device_record
 
     return {

@@ -115,7 +115,7 @@ import math
 import threading
 import time
 import types
-from typing import Any, Callable
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
@@ -287,34 +287,20 @@ def _to_py(v):
         return None
 
 
-def train_peer(method: str, *, seed: int, total_steps: int, eval_every: int,
-               lesion_seed: int, eval_n: int, episode_length: int = 600,
-               num_envs: int | None = None, hparams: dict | None = None,
-               descriptor: str = "fine", reward: str = "paper",
-               progress: Callable[[dict], None] | None = None) -> dict:
-    """Train brax's ``method`` ("sac" | "ppo") on LaparoscopeEnv; lapjax-evaluated curve.
-
-    Returns ``{"method", "curve": [{"env_steps", "updates", "elapsed_s",
-    **summarize_eval(...)}, ...], "params_count" (policy network), "params_count_total"
-    (policy + Q nets / value net), "hparams" (the brax keywords used), "wall_s",
-    "compile_s", "eval_s", "train_s", "brax_walltime_s"}``; see the module docstring
-    for defaults, evaluation points, ``updates`` and timing.  ``progress(row)`` is called
-    with every curve row.
-    """
-    from brax.training.agents.ppo import networks as ppo_networks
-    from brax.training.agents.ppo import train as ppo_train
-    from brax.training.agents.sac import networks as sac_networks
-    from brax.training.agents.sac import train as sac_train
-
-    from lapjax.env.laparoscope import LaparoscopeEnv
-    from lapjax.train.evaluation import eval_keys, evaluate_policy, summarize_eval
-
+def _check_peer_args(method: str, total_steps, eval_every, eval_n, episode_length) -> None:
+    """Refuse an unknown ``method`` or a step/count argument that is not a positive int."""
     if method not in ("sac", "ppo"):
         raise InputError(f"method: got {method!r}, allowed 'sac' or 'ppo'")
     for name, v in (("total_steps", total_steps), ("eval_every", eval_every),
                     ("eval_n", eval_n), ("episode_length", episode_length)):
         if not isinstance(v, int) or v < 1:
             raise InputError(f"{name}: got {v!r}, allowed a positive int")
+
+
+def _peer_hparams(method: str, hparams: dict | None, num_envs: int | None,
+                  total_steps: int) -> tuple[dict, tuple]:
+    """The brax ``train`` keywords (defaults, then ``hparams``, then ``num_envs``) and
+    the hidden layer sizes taken out of them."""
     hp = dict(SAC_DEFAULTS if method == "sac" else PPO_DEFAULTS)
     bad = sorted(set(hparams or {}) & _OWNED)
     if bad:
@@ -327,33 +313,11 @@ def train_peer(method: str, *, seed: int, total_steps: int, eval_every: int,
     if method == "sac":
         hp["min_replay_size"] = min(int(hp["min_replay_size"]), total_steps // 4)
         hp.setdefault("max_replay_size", total_steps)
-    n_after = max(1, -(-total_steps // eval_every))
-    action_repeat = int(hp.get("action_repeat", 1))
+    return hp, hidden
 
-    env = LaparoscopeEnv(descriptor=descriptor, reward=reward, episode_length=None)
-    eval_env = LaparoscopeEnv(descriptor=descriptor, reward=reward,
-                              episode_length=episode_length)
-    lesion_keys = eval_keys(lesion_seed, eval_n)
-    act_key = jax.random.PRNGKey(0)  # unused by deterministic policies
 
-    @functools.lru_cache(maxsize=None)
-    def evaluator(make_policy):
-        @jax.jit
-        def run(params):
-            policy = make_policy(params, deterministic=True)
-            act = lambda s: policy(s.obs, act_key)[0]  # noqa: E731
-            return evaluate_policy(eval_env, eval_env.params, act, lesion_keys,
-                                   episode_length)
-        return run
-
-    nets: dict = {}
-
-    def factory(base, **kw):
-        def make(*a, **k):
-            nets["net"] = base(*a, **kw, **k)
-            return nets["net"]
-        return make
-
+def _updates_schedule(method: str, hp: dict, action_repeat: int) -> Callable[[int], int]:
+    """``updates_at(env_steps)``: brax's gradient steps so far (module docstring)."""
     if method == "sac":
         prefill = -(-hp["min_replay_size"] // hp["num_envs"]) * hp["num_envs"] * action_repeat
 
@@ -367,12 +331,41 @@ def train_peer(method: str, *, seed: int, total_steps: int, eval_every: int,
         def updates_at(step: int) -> int:
             return int(step // per_iter * hp["num_minibatches"]
                        * hp.get("num_updates_per_batch", 2))
+    return updates_at
 
-    curve: list = []
-    timing = {"eval_s": 0.0, "eval_compile_s": 0.0, "brax_walltime_s": math.nan}
-    counts: dict = {}
-    clock = _CompileClock()
-    t0 = time.time()
+
+def _lapjax_evaluator(eval_env, lesion_keys, episode_length: int, act_key) -> Callable:
+    """``evaluator(make_policy)``: a jitted lapjax evaluation of ``params`` on the lesion
+    set with the deterministic policy (one per ``make_policy``, cached)."""
+    from lapjax.train.evaluation import evaluate_policy
+
+    @functools.lru_cache(maxsize=None)
+    def evaluator(make_policy):
+        @jax.jit
+        def run(params):
+            policy = make_policy(params, deterministic=True)
+            act = lambda s: policy(s.obs, act_key)[0]  # noqa: E731
+            return evaluate_policy(eval_env, eval_env.params, act, lesion_keys,
+                                   episode_length)
+        return run
+
+    return evaluator
+
+
+def _capturing_factory(nets: dict, base, **kw):
+    """A ``network_factory`` calling ``base`` that keeps the network in ``nets["net"]``."""
+    def make(*a, **k):
+        nets["net"] = base(*a, **kw, **k)
+        return nets["net"]
+    return make
+
+
+def _curve_evaluate(evaluator, updates_at, clock: _CompileClock, t0: float, progress,
+                    curve: list, timing: dict, counts: dict) -> Callable:
+    """``evaluate(step, make_policy, params)``: one lapjax evaluation, appended to
+    ``curve`` as a row (and passed to ``progress``); its run and compile time go into
+    ``timing``, the policy's parameter count (first call) into ``counts``."""
+    from lapjax.train.evaluation import summarize_eval
 
     def evaluate(step: int, make_policy, params) -> None:
         if not counts:
@@ -391,14 +384,20 @@ def train_peer(method: str, *, seed: int, total_steps: int, eval_every: int,
         if progress is not None:
             progress(row)
 
+    return evaluate
+
+
+def _walltime_progress(timing: dict) -> Callable:
+    """A brax ``progress_fn`` keeping brax's ``training/walltime`` in ``timing``."""
     def progress_fn(step, metrics):
         w = metrics.get("training/walltime")
         if w is not None:
             timing["brax_walltime_s"] = _to_py(w)
+    return progress_fn
 
-    kw = dict(environment=env, num_timesteps=total_steps, episode_length=episode_length,
-              wrap_env_fn=wrap_fresh, seed=seed, num_evals=n_after + 1, **hp)
-    stash: dict = {}
+
+def _recording_evaluator(stash: dict) -> type:
+    """The stand-in for brax's ``Evaluator`` class, recording into ``stash["params"]``."""
 
     class _Evaluator:
         """Stands in for brax's Evaluator: records the params brax would evaluate
@@ -413,6 +412,18 @@ def train_peer(method: str, *, seed: int, total_steps: int, eval_every: int,
             stash["params"] = policy_params
             return dict(training_metrics)
 
+    return _Evaluator
+
+
+def _trainer(method: str, hidden: tuple, nets: dict, stash: dict, evaluate,
+             progress_fn) -> tuple[types.ModuleType, dict]:
+    """The brax trainer module of ``method`` and the ``train`` keywords that hook the
+    network capture and the lapjax evaluations into it (module docstring)."""
+    from brax.training.agents.ppo import networks as ppo_networks
+    from brax.training.agents.ppo import train as ppo_train
+    from brax.training.agents.sac import networks as sac_networks
+    from brax.training.agents.sac import train as sac_train
+
     def sac_progress(step, metrics):
         progress_fn(step, metrics)
         if "make_policy" not in nets:
@@ -420,28 +431,82 @@ def train_peer(method: str, *, seed: int, total_steps: int, eval_every: int,
         evaluate(step, nets["make_policy"], stash.pop("params"))
 
     if method == "sac":
-        module, train_kw = sac_train, dict(
-            network_factory=factory(sac_networks.make_sac_networks, hidden_layer_sizes=hidden),
+        return sac_train, dict(
+            network_factory=_capturing_factory(nets, sac_networks.make_sac_networks,
+                                               hidden_layer_sizes=hidden),
             progress_fn=sac_progress)
-    else:
-        module, train_kw = ppo_train, dict(
-            network_factory=factory(ppo_networks.make_ppo_networks,
-                                    policy_hidden_layer_sizes=hidden,
-                                    value_hidden_layer_sizes=hidden),
-            progress_fn=progress_fn, run_evals=False,
-            policy_params_fn=lambda step, mp, params: evaluate(step, mp, params))
+    return ppo_train, dict(
+        network_factory=_capturing_factory(nets, ppo_networks.make_ppo_networks,
+                                           policy_hidden_layer_sizes=hidden,
+                                           value_hidden_layer_sizes=hidden),
+        progress_fn=progress_fn, run_evals=False,
+        policy_params_fn=lambda step, mp, params: evaluate(step, mp, params))
+
+
+def _run_patched(module, evaluator_cls: type, train_kw: dict, kw: dict) -> None:
+    """``module.train(**train_kw, **kw)``, ``module.acting`` swapped for the proxy meanwhile."""
+    real = module.acting
+    module.acting = _ActingProxy(real, evaluator_cls)  # this trainer module only
+    try:
+        module.train(**train_kw, **kw)
+    finally:
+        module.acting = real
+
+
+def _total_params(method: str, net, act_key) -> int:
+    """Parameter count of the policy network plus the Q nets (SAC) / value net (PPO)."""
+    other = net.q_network if method == "sac" else net.value_network
+    return (_params_size(jax.eval_shape(net.policy_network.init, act_key))
+            + _params_size(jax.eval_shape(other.init, act_key)))
+
+
+def train_peer(method: str, *, seed: int, total_steps: int, eval_every: int,
+               lesion_seed: int, eval_n: int, episode_length: int = 600,
+               num_envs: int | None = None, hparams: dict | None = None,
+               descriptor: str = "fine", reward: str = "paper",
+               progress: Callable[[dict], None] | None = None) -> dict:
+    """Train brax's ``method`` ("sac" | "ppo") on LaparoscopeEnv; lapjax-evaluated curve.
+
+    Returns ``{"method", "curve": [{"env_steps", "updates", "elapsed_s",
+    **summarize_eval(...)}, ...], "params_count" (policy network), "params_count_total"
+    (policy + Q nets / value net), "hparams" (the brax keywords used), "wall_s",
+    "compile_s", "eval_s", "train_s", "brax_walltime_s"}``; see the module docstring
+    for defaults, evaluation points, ``updates`` and timing.  ``progress(row)`` is called
+    with every curve row.
+    """
+    from lapjax.env.laparoscope import LaparoscopeEnv
+    from lapjax.train.evaluation import eval_keys
+
+    _check_peer_args(method, total_steps, eval_every, eval_n, episode_length)
+    hp, hidden = _peer_hparams(method, hparams, num_envs, total_steps)
+    n_after = max(1, -(-total_steps // eval_every))
+    action_repeat = int(hp.get("action_repeat", 1))
+
+    env = LaparoscopeEnv(descriptor=descriptor, reward=reward, episode_length=None)
+    eval_env = LaparoscopeEnv(descriptor=descriptor, reward=reward,
+                              episode_length=episode_length)
+    lesion_keys = eval_keys(lesion_seed, eval_n)
+    act_key = jax.random.PRNGKey(0)  # unused by deterministic policies
+    evaluator = _lapjax_evaluator(eval_env, lesion_keys, episode_length, act_key)
+    updates_at = _updates_schedule(method, hp, action_repeat)
+
+    nets: dict = {}
+    curve: list = []
+    timing = {"eval_s": 0.0, "eval_compile_s": 0.0, "brax_walltime_s": math.nan}
+    counts: dict = {}
+    clock = _CompileClock()
+    t0 = time.time()
+    evaluate = _curve_evaluate(evaluator, updates_at, clock, t0, progress, curve, timing,
+                               counts)
+    kw = dict(environment=env, num_timesteps=total_steps, episode_length=episode_length,
+              wrap_env_fn=wrap_fresh, seed=seed, num_evals=n_after + 1, **hp)
+    stash: dict = {}
+    module, train_kw = _trainer(method, hidden, nets, stash, evaluate,
+                                _walltime_progress(timing))
 
     with clock:
-        real = module.acting
-        module.acting = _ActingProxy(real, _Evaluator)  # this trainer module only
-        try:
-            module.train(**train_kw, **kw)
-        finally:
-            module.acting = real
-        net = nets["net"]
-        other = net.q_network if method == "sac" else net.value_network
-        total = (_params_size(jax.eval_shape(net.policy_network.init, act_key))
-                 + _params_size(jax.eval_shape(other.init, act_key)))
+        _run_patched(module, _recording_evaluator(stash), train_kw, kw)
+        total = _total_params(method, nets["net"], act_key)
         wall = time.time() - t0
         compile_s = clock.total()
     brax_kw = {k: (list(v) if isinstance(v, tuple) else v) for k, v in hp.items()}

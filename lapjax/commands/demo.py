@@ -1,8 +1,5 @@
 """``lapjax demo``: the README's main job, on a small budget (400k env steps of the fast preset).
 
-``lapjax demo`` took 4 min 46 s on this project's 2-core CPU machine (2026-12-14, load not
-recorded).
-
 Plans the paper's example lesion (incision, base, entry angle), trains the ``fast``
 preset for ``--total-steps`` env steps, prints the evaluation success rate and
 steps-to-target against the kinematic minimum, and writes ``curves.png``.

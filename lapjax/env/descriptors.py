@@ -33,18 +33,16 @@
   6-7 (P_i − P_f)/R, 8-9 tanh((P_i − P_f)/0.02), 10-11 (P_l − P_e)/R,
   12-13 tanh((P_l − P_e)/0.02), 14-15 sin, cos of (heading − target heading),
   16-17 tanh((P_i − P_f)/0.005), 18-19 tanh((P_l − P_e)/0.005). Like ``paper20`` it uses
-  only task-space quantities (no inverse kinematics). Measured on the ``fast`` preset
-  (same seed, 400k env steps): 24% evaluation success with ``paper20``, 78% with the
-  first 16-d version of this descriptor, 91% with the 20-d one.
+  only task-space quantities (no inverse kinematics). How it compares with ``paper20``:
+  docs/results/descriptors.md.
 
 * ``"margin"`` (24-d, lapjax's own): ``fine`` followed by, for ``d = |P_f P_i|`` then
   ``|P_e P_l|``, 20-21 ``tanh((d − 5 mm) / 0.5 mm)`` and 22-23 ``tanh(log(d / 5 mm))``:
   which side of the completion tolerance each distance is on, resolved to a fraction of
   a millimetre. Learned ``fine`` policies were seen to stall with one distance just
   over 5 mm; these inputs make that edge sharp for the critic. The tolerance in the
-  features is the task default (5 mm, docs/MODEL.md §6), not ``EnvParams.tol_*``. Measured (TD3
-  128x128 of the first ``fast`` preset, seed 0, 800k env steps): 93.2 % evaluation
-  success against 94.1 % with ``fine``, so the preset keeps ``fine``.
+  features is the task default (5 mm, docs/MODEL.md §6), not ``EnvParams.tol_*``.
+  Measured against ``fine``: docs/results/descriptors.md.
 
 Register more with :func:`register`; a descriptor is ``fn(mech, m) -> (dim,) array``
 and its static ``dim`` (and, optionally, ``bounds(params) -> (low, high)``).

@@ -353,197 +353,263 @@ def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = F
             lock.release()
 
 
-def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progress: bool,
-                  max_chunks: int | None, plot: bool, stop: dict, mesh=None,
-                  on_chunk=None, tracker=None, fail_on_diverge: bool = False) -> dict:
-    """:func:`run_training` with DIR locked."""
-    import csv
-    import json
+class _Plan(NamedTuple):
+    """A setting resolved once into everything its training needs (nothing changes it)."""
+
+    settings: dict
+    out: Any  # Path
+    record: dict  # run.json
+    runs: list
+    env: Any
+    prog: Any
+    programs: _Programs
+    bud: Any  # Budget
+    where: Placement
+    keys_host: Any
+    eval_keys: Any
+    writer: bool  # process 0 writes the files
+
+    @property
+    def n_runs(self) -> int:
+        return len(self.runs)
+
+    @property
+    def n_env(self) -> int:
+        return self.settings["num_envs"]
+
+    def env_steps_after(self, chunks: int) -> int:
+        return min(chunks * self.bud.chunk_iters, self.bud.total_iters) * self.n_env
+
+
+def _resolve(settings: dict, grid: dict | None, out, mesh) -> _Plan:
     import sys
-    import time
-    from pathlib import Path
 
-    import numpy as np
-
-    from lapjax.runs import checkpoint as ckpt
     from lapjax.train.presets import grid_points
 
-    out = Path(out)
-    writer = jax.process_index() == 0  # one process writes the files
     grid = grid or {}
     runs = run_table(settings, grid_points(grid))
     record = {"settings": {k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()},
               "grid": grid, "runs": runs, "format": RUN_FORMAT}
+    env, cfg, prog = program_for(settings)
+    bud = budget(settings)
+    writer = jax.process_index() == 0
+    n = cfg.num_envs
+    if bud.env_steps != settings["total_steps"] and writer:
+        print(f"lapjax: total_steps {settings['total_steps']} is not a multiple of num_envs "
+              f"{n}: training {bud.env_steps} env steps ({bud.total_iters} steps of all "
+              f"{n} envs)", file=sys.stderr)
+    where = placement(len(runs), mesh)
+    return _Plan(settings, out, record, runs, env, prog, _programs(settings, prog, cfg, where),
+                 bud, where, run_keys(runs),
+                 where.whole(eval_keys(settings["lesion_seed"], settings["eval_n"])), writer)
+
+
+class _Tally:
+    """Where a run stands between chunks: rows written, episodes counted, the latest
+    evaluation, divergences (what a checkpoint's meta saves)."""
+
+    def __init__(self, plan: _Plan, meta: dict | None):
+        meta = meta or {}
+        self.first_chunk = meta["chunk"] + 1 if meta else 0
+        self.metric_rows = meta.get("metric_rows", 0)
+        self.eval_rows = meta.get("eval_rows", 0)
+        self.episode_counts = meta.get("episode_counts", [0] * plan.n_runs)
+        self.wall_before = meta.get("wall_s", 0.0)
+        self.last_stats = meta.get("last_eval")
+        self.final_stats = self.last_stats if self.first_chunk >= plan.bud.n_chunks else None
+        self.diverged = {int(r): d for r, d in meta.get("diverged", {}).items()}
+        self.t_start = 0.0
+
+    def meta(self, plan: _Plan, chunk: int, wall: float) -> dict:
+        m = {"chunk": chunk, "metric_rows": self.metric_rows, "eval_rows": self.eval_rows,
+             "episode_counts": self.episode_counts, "wall_s": wall, "last_eval": self.last_stats,
+             "diverged": {str(r): d for r, d in sorted(self.diverged.items())}}
+        if plan.where.sharded:
+            m["padded_runs"] = plan.where.padded
+        return m
+
+
+def _check_record(plan: _Plan, resume: bool) -> None:
+    """A resume must keep the settings; a new run must not overwrite one (it writes run.json)."""
+    import json
+
+    from lapjax.runs import checkpoint as ckpt
+
+    out, record = plan.out, plan.record
     if resume:
         saved = read_run_record(out)
-        if saved.get("settings") != json.loads(json.dumps(record["settings"])) or \
-                saved.get("grid") != json.loads(json.dumps(grid)):
-            diff = sorted(k for k in set(saved.get("settings", {})) | set(record["settings"])
-                          if saved.get("settings", {}).get(k) != json.loads(json.dumps(
-                              record["settings"])).get(k))
+        mine = json.loads(json.dumps(record["settings"]))
+        if saved.get("settings") != mine or saved.get("grid") != json.loads(json.dumps(record["grid"])):
+            diff = sorted(k for k in set(saved.get("settings", {})) | set(mine)
+                          if saved.get("settings", {}).get(k) != mine.get(k))
             raise ckpt.CheckpointError(
                 f"--resume: {out} was trained with different settings "
                 f"(differs in: {', '.join(diff) or 'grid'}); resume without changing them")
-    else:
-        if (out / "checkpoints").exists() and any((out / "checkpoints").iterdir()):
-            raise InputError(f"--out: got {str(out)!r}, allowed a new directory or --resume "
-                             "(it already holds a run)")
-        if writer:
-            ckpt.write_run_json(out, record)
-
-    env, cfg, prog = program_for(settings)
-    bud = budget(settings)
-    n_env = cfg.num_envs
-    if bud.env_steps != settings["total_steps"] and writer:
-        print(f"lapjax: total_steps {settings['total_steps']} is not a multiple of num_envs "
-              f"{n_env}: training {bud.env_steps} env steps ({bud.total_iters} steps of all "
-              f"{n_env} envs)", file=sys.stderr)
-    B = len(runs)
-    where = placement(B, mesh)
-    progs = _programs(settings, prog, cfg, where)
-    hp_host = build_hparams(settings, env, runs)
-    keys_host = run_keys(runs)
-    hp = where.place(hp_host)
-    ekeys = where.whole(eval_keys(settings["lesion_seed"], settings["eval_n"]))
-    ep_len = int(settings["episode_length"])
-
-    t_start = time.time()
-    if resume:
         if ckpt.latest_step(out) is None:
             raise ckpt.CheckpointError(
                 f"--resume: {out} has no checkpoint: the run stopped before its first chunk "
                 "finished, so nothing was saved; start it again without --resume (same --out)")
-        state, meta = _restore(out, prog, keys_host, hp_host, where)
-        first_chunk = meta["chunk"] + 1
-        if writer:
-            truncate_csv(out / "metrics.csv", meta["metric_rows"], METRIC_FIELDS)
-            truncate_csv(out / "eval.csv", meta["eval_rows"], EVAL_FIELDS)
-        episode_counts = meta["episode_counts"]
-        metric_rows, eval_rows = meta["metric_rows"], meta["eval_rows"]
-        wall_before = meta["wall_s"]
-        last_stats = meta.get("last_eval")
-        diverged = {int(r): d for r, d in meta.get("diverged", {}).items()}
+        return
+    if (out / "checkpoints").exists() and any((out / "checkpoints").iterdir()):
+        raise InputError(f"--out: got {str(out)!r}, allowed a new directory or --resume "
+                         "(it already holds a run)")
+    if plan.writer:
+        ckpt.write_run_json(out, record)
+
+
+def _start(plan: _Plan, resume: bool):
+    """(state, hparams on the devices, progress): a fresh init with empty CSVs, or the last
+    checkpoint with the CSVs cut back to the rows it had written."""
+    hp_host = build_hparams(plan.settings, plan.env, plan.runs)
+    if resume:
+        state, meta = _restore(plan.out, plan.prog, plan.keys_host, hp_host, plan.where)
+        if plan.writer:
+            truncate_csv(plan.out / "metrics.csv", meta["metric_rows"], METRIC_FIELDS)
+            truncate_csv(plan.out / "eval.csv", meta["eval_rows"], EVAL_FIELDS)
+        prog = _Tally(plan, meta)
     else:
-        state = progs.init(where.place(keys_host), hp)
-        first_chunk = 0
-        if writer:
+        state = plan.programs.init(plan.where.place(plan.keys_host), plan.where.place(hp_host))
+        if plan.writer:
             for name, header in (("metrics.csv", METRIC_FIELDS), ("eval.csv", EVAL_FIELDS)):
-                (out / name).write_text(",".join(header) + CSV_NEWLINE, newline="")
-        episode_counts = [0] * B
-        metric_rows = eval_rows = 0
-        wall_before = 0.0
-        last_stats = None
-        diverged = {}
-    if diverged:  # frozen runs stay frozen
-        hp_host = build_hparams(settings, env, runs, [r in diverged for r in range(B)])
-        hp = where.place(hp_host)
+                (plan.out / name).write_text(",".join(header) + CSV_NEWLINE, newline="")
+        prog = _Tally(plan, None)
+    return state, _hparams(plan, prog), prog
 
-    if tracker is not None and writer:
-        tracker.start(record, resume_env_steps=min(first_chunk * bud.chunk_iters,
-                                                   bud.total_iters) * n_env if resume else None)
-    bar = None
-    if progress and writer:
-        from tqdm import tqdm
 
-        bar = tqdm(total=bud.env_steps, initial=min(first_chunk * bud.chunk_iters * n_env,
-                                                    bud.env_steps),
-                   unit="step", desc=f"train x{B}", dynamic_ncols=True)
-    eval_every = settings["eval_every"]
-    final_stats = last_stats if first_chunk >= bud.n_chunks else None
-    if first_chunk > 0:  # resumed: the checkpoint a SIGTERM's grace period would keep
-        stop["saved_env_steps"] = min(first_chunk * bud.chunk_iters, bud.total_iters) * n_env
-    chunks_done = 0
-    interrupted = None
-    for c in range(first_chunk, bud.n_chunks):
-        if max_chunks is not None and chunks_done >= max_chunks:
-            break
-        t0 = time.time()
-        start_iter = c * bud.chunk_iters
-        iters = bud.iters_of(c)
-        chunk = progs.chunk_of(iters)
-        state, chunk_out = chunk(state, hp, where.whole(np.int32(start_iter)) if where.sharded
-                                 else jnp.int32(start_iter))
-        chunk_out = to_host(chunk_out, B)
-        dt = time.time() - t0
-        found = divergences(chunk_out, runs, start_iter, n_env, diverged)
-        if found and (fail_on_diverge or B == 1):
-            check_finite(chunk_out, runs, start_iter, n_env)
-        if found:  # frozen by the program from that iteration; recorded, the rest go on
-            for r in sorted(found):
-                diverged[r] = found[r]
-                if writer:
-                    print(f"lapjax: warning: {divergence_text(runs[r], found[r])}: that run "
-                          "is frozen there and counted as censored (success 0); the other "
-                          "runs go on (--fail-on-diverge stops instead)", file=sys.stderr)
-            hp_host = build_hparams(settings, env, runs, [r in diverged for r in range(B)])
-            hp = where.place(hp_host)
-        rows = episode_rows(chunk_out, runs, start_iter, n_env, episode_counts)
-        if writer:
-            with open(out / "metrics.csv", "a", newline="") as fh:
-                csv.writer(fh, lineterminator=CSV_NEWLINE).writerows(
-                    [[fmt(v) for v in row] for row in rows])
-        metric_rows += len(rows)
-        env_steps = (start_iter + iters) * n_env
-        is_last = c == bud.n_chunks - 1
-        erows = []
-        if is_last or (env_steps // eval_every) > ((start_iter * n_env) // eval_every):
-            ev = to_host(progs.evaluate(policy_params(state, settings), hp, ekeys, ep_len), B)
-            erows, last_stats = _eval_rows(ev, runs, env_steps, is_last)
-            if writer:
-                with open(out / "eval.csv", "a", newline="") as fh:
-                    csv.writer(fh, lineterminator=CSV_NEWLINE).writerows(
-                        [[fmt(v) for v in row] for row in erows])
-            eval_rows += len(erows)
-            if is_last:
-                final_stats = last_stats
-        wall = wall_before + (time.time() - t_start)
-        meta = {"chunk": c, "metric_rows": metric_rows, "eval_rows": eval_rows,
-                "episode_counts": episode_counts, "wall_s": wall, "last_eval": last_stats,
-                "diverged": {str(r): d for r, d in sorted(diverged.items())}}
-        if where.sharded:
-            meta["padded_runs"] = where.padded
-        ckpt.save(out, c, state, meta)
-        stop["saved_env_steps"] = env_steps  # what a SIGTERM's grace period keeps
-        if tracker is not None and writer:
-            tracker.log_chunk(env_steps, rows, erows, chunk_out)
-        chunks_done += 1
-        done = np.asarray(chunk_out.done)
-        n_ep = max(int(done.sum()), 1)
-        success = float(np.asarray(chunk_out.success)[done].sum()) / n_ep
-        mean_eval = (None if last_stats is None else
-                     float(np.mean([s["success_rate"] for s in last_stats])))
-        if bar is not None:
-            bar.update(iters * n_env)
-            post = {"success": f"{success:.2f}",
-                    "reward": f"{float(np.asarray(chunk_out.ep_return)[done].sum()) / n_ep:.1f}",
-                    "steps/s": f"{iters * n_env * B / dt:.0f}"}
-            if mean_eval is not None:
-                post["eval"] = f"{mean_eval:.2f}"
-            bar.set_postfix(post)
-        if on_chunk is not None:
-            on_chunk({"env_steps": iters * n_env * B, "success": success, "eval": mean_eval})
-        if agree(stop["stop"]) and not is_last:
-            interrupted = (f"interrupted ({stop.get('signal') or 'stop'}): stopped after chunk "
-                           f"{c + 1} of {bud.n_chunks} "
-                           f"(env step {env_steps} of {bud.env_steps}), checkpoint saved; "
-                           f"continue with: lapjax train --resume --out {out}")
-            break
-    if bar is not None:
-        bar.close()
-    if interrupted:
-        raise Interrupted(interrupted, 143 if stop.get("signal") == "SIGTERM" else 130)
-    if final_stats is None:  # stopped early (max_chunks): no summary yet
+def _hparams(plan: _Plan, prog: _Tally):
+    """The runs' HParams on the devices, the diverged runs frozen."""
+    frozen = [r in prog.diverged for r in range(plan.n_runs)]
+    return plan.where.place(build_hparams(plan.settings, plan.env, plan.runs, frozen))
+
+
+def _append_csv(path, rows) -> None:
+    import csv
+
+    with open(path, "a", newline="") as fh:
+        csv.writer(fh, lineterminator=CSV_NEWLINE).writerows([[fmt(v) for v in r] for r in rows])
+
+
+def _one_chunk(plan: _Plan, prog: _Tally, state, hp, c: int, fail_on_diverge: bool):
+    """Train chunk ``c``, record its episodes (and divergences), evaluate when due.
+    Returns (state, hp, host ChunkOut, metric rows, eval rows)."""
+    import sys
+
+    import numpy as np
+
+    bud, n_env, runs = plan.bud, plan.n_env, plan.runs
+    start_iter, iters = c * bud.chunk_iters, bud.iters_of(c)
+    where = plan.where
+    state, out = plan.programs.chunk_of(iters)(
+        state, hp, where.whole(np.int32(start_iter)) if where.sharded else jnp.int32(start_iter))
+    out = to_host(out, plan.n_runs)
+    found = divergences(out, runs, start_iter, n_env, prog.diverged)
+    if found and (fail_on_diverge or plan.n_runs == 1):
+        check_finite(out, runs, start_iter, n_env)
+    for r in sorted(found):  # frozen by the program from that iteration; the rest go on
+        prog.diverged[r] = found[r]
+        if plan.writer:
+            print(f"lapjax: warning: {divergence_text(runs[r], found[r])}: that run "
+                  "is frozen there and counted as censored (success 0); the other "
+                  "runs go on (--fail-on-diverge stops instead)", file=sys.stderr)
+    if found:
+        hp = _hparams(plan, prog)
+    rows = episode_rows(out, runs, start_iter, n_env, prog.episode_counts)
+    if plan.writer:
+        _append_csv(plan.out / "metrics.csv", rows)
+    prog.metric_rows += len(rows)
+    env_steps = (start_iter + iters) * n_env
+    is_last = c == bud.n_chunks - 1
+    erows = []
+    every = plan.settings["eval_every"]
+    if is_last or env_steps // every > (start_iter * n_env) // every:
+        ev = to_host(plan.programs.evaluate(policy_params(state, plan.settings), hp,
+                                            plan.eval_keys, int(plan.settings["episode_length"])),
+                     plan.n_runs)
+        erows, prog.last_stats = _eval_rows(ev, runs, env_steps, is_last)
+        if plan.writer:
+            _append_csv(plan.out / "eval.csv", erows)
+        prog.eval_rows += len(erows)
+        if is_last:
+            prog.final_stats = prog.last_stats
+    return state, hp, out, rows, erows
+
+
+def _chunk_info(plan: _Plan, prog: _Tally, out: ChunkOut, iters: int, dt: float) -> dict:
+    """What the progress line and ``on_chunk`` show of a chunk: its env steps (all runs),
+    the success and mean return of the episodes that ended in it, the latest evaluation."""
+    import numpy as np
+
+    done = np.asarray(out.done)
+    n_ep = max(int(done.sum()), 1)
+    steps = iters * plan.n_env * plan.n_runs
+    return {"env_steps": steps, "success": float(np.asarray(out.success)[done].sum()) / n_ep,
+            "reward": float(np.asarray(out.ep_return)[done].sum()) / n_ep,
+            "eval": None if prog.last_stats is None else
+            float(np.mean([s["success_rate"] for s in prog.last_stats])),
+            "steps_per_s": steps / dt}
+
+
+def _finish(plan: _Plan, prog: _Tally, state, plot: bool) -> dict:
+    """summary.json (and the plot) once the last chunk is done; {} before that."""
+    import time
+
+    if prog.final_stats is None:  # stopped early (max_chunks): no summary yet
         return {}
-    wall = wall_before + (time.time() - t_start)
-    counters = to_host((state.env_steps, state.updates), B)
-    summary = _summary(runs, final_stats, counters, wall, diverged)
-    if writer:
-        (out / "summary.json").write_text(jsonout.dumps(summary, indent=1))
+    wall = prog.wall_before + (time.time() - prog.t_start)
+    counters = to_host((state.env_steps, state.updates), plan.n_runs)
+    summary = _summary(plan.runs, prog.final_stats, counters, wall, prog.diverged)
+    if plan.writer:
+        (plan.out / "summary.json").write_text(jsonout.dumps(summary, indent=1))
         if plot:
             from lapjax.report.curves import plot_run
 
-            plot_run(out)
+            plot_run(plan.out)
     return summary
+
+
+def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progress: bool,
+                  max_chunks: int | None, plot: bool, stop: dict, mesh=None,
+                  on_chunk=None, tracker=None, fail_on_diverge: bool = False) -> dict:
+    """:func:`run_training` with DIR locked: resolve once, then one chunk at a time."""
+    import time
+    from pathlib import Path
+
+    from lapjax.runs import checkpoint as ckpt
+    from lapjax.runs.progress import Progress
+
+    plan = _resolve(settings, grid, Path(out), mesh)
+    _check_record(plan, resume)
+    state, hp, prog = _start(plan, resume)
+    prog.t_start, saved = time.time(), plan.env_steps_after(prog.first_chunk)
+    if tracker is not None and plan.writer:
+        tracker.start(plan.record, resume_env_steps=saved if resume else None)
+    if prog.first_chunk > 0:  # resumed: the checkpoint a SIGTERM's grace period would keep
+        stop["saved_env_steps"] = saved
+    bar = Progress(plan.bud.env_steps, saved, f"train x{plan.n_runs}", progress and plan.writer)
+    last = plan.bud.n_chunks - 1
+    with bar:
+        for c in range(prog.first_chunk, last + 1):
+            if max_chunks is not None and c - prog.first_chunk >= max_chunks:
+                break
+            t0 = time.time()
+            state, hp, chunk_out, rows, erows = _one_chunk(plan, prog, state, hp, c,
+                                                           fail_on_diverge)
+            info = _chunk_info(plan, prog, chunk_out, plan.bud.iters_of(c), time.time() - t0)
+            wall = prog.wall_before + (time.time() - prog.t_start)
+            ckpt.save(plan.out, c, state, prog.meta(plan, c, wall))
+            stop["saved_env_steps"] = env_steps = plan.env_steps_after(c + 1)
+            if tracker is not None and plan.writer:
+                tracker.log_chunk(env_steps, rows, erows, chunk_out)
+            bar.chunk(info)
+            if on_chunk is not None:
+                on_chunk({k: info[k] for k in ("env_steps", "success", "eval")})
+            if agree(stop["stop"]) and c != last:
+                raise Interrupted(
+                    f"interrupted ({stop.get('signal') or 'stop'}): stopped after chunk {c + 1} "
+                    f"of {plan.bud.n_chunks} (env step {env_steps} of {plan.bud.env_steps}), "
+                    f"checkpoint saved; continue with: lapjax train --resume --out {plan.out}",
+                    143 if stop.get("signal") == "SIGTERM" else 130)
+    return _finish(plan, prog, state, plot)
 
 
 def _restore(out, prog, keys_host, hp_host, where: Placement):

@@ -321,6 +321,103 @@ def _check_record(out: Path, record: dict) -> None:
                          "rerun the same sweep file to resume it, or use a new --out)")
 
 
+def _sweep_record(spec: SweepSpec, settings: list, choices: list) -> dict:
+    """The content of sweep.json: the spec and every group's static choice and setting."""
+    return _jsonable({"format": SWEEP_FORMAT, "spec": spec.to_json(), "groups": [
+        {"name": group_name(i), "static": c, "settings": s}
+        for i, (c, s) in enumerate(zip(choices, settings))]})
+
+
+def _start_files(out: Path, spec: SweepSpec, record: dict, settings: list, done: list,
+                 keys: list[str]) -> None:
+    """Write sweep.json and results.csv / metrics.csv, refilled from the finished groups."""
+    tmp = out / "sweep.json.tmp"  # atomic: other processes may be reading it
+    tmp.write_text(jsonout.dumps(record, indent=1, sort_keys=True))
+    tmp.replace(out / "sweep.json")
+    _write_header(out / "results.csv", results_header(spec))
+    _write_header(out / "metrics.csv", ["group"] + _metric_fields())
+    for i, s in enumerate(settings):  # rebuilt from the finished groups, in order
+        if done[i]:
+            _append_group(out, spec, s, i, keys)
+
+
+def _train_group(spec: SweepSpec, settings: dict, name: str, gdir: Path, out: Path,
+                 how: int, left: int | None, *, writer: bool, log, mesh, on_chunk, bar,
+                 fail_on_diverge: bool):
+    """Train one group (``how`` 1: resume it) with run_training; returns its summary
+    (falsy: stopped after ``left`` chunks).  An interruption closes ``bar`` and is
+    re-raised with how to continue the sweep."""
+    from lapjax.runs import driver, tracking
+
+    tracker = tracking.make(log, gdir, root=out, prefix=name) if writer else None
+    try:
+        return driver.run_training(settings, spec.grid, gdir, resume=how == 1,
+                                   progress=False, max_chunks=left, mesh=mesh,
+                                   on_chunk=on_chunk, tracker=tracker,
+                                   fail_on_diverge=fail_on_diverge)
+    except driver.Interrupted as e:
+        bar.close()
+        raise driver.Interrupted(
+            f"interrupted in group {name} after its last checkpoint; rerun the "
+            f"same lapjax sweep command (--out {out}) to continue: finished "
+            "groups are skipped", e.exit_code) from None
+
+
+def _run_groups(spec: SweepSpec, out: Path, record: dict, settings: list, choices: list,
+                writer: bool, *, progress: bool, mesh, max_chunks: int | None, log,
+                fail_on_diverge: bool) -> dict:
+    """Train the unfinished groups in order, process 0 writing the files; returns
+    run_sweep's summary."""
+    from lapjax.runs.progress import Progress
+    from lapjax.train.program import budget
+
+    keys = setting_keys(spec)
+    R = n_runs(spec)
+    steps = [budget(s).env_steps * R for s in settings]
+    done = [_group_done(out / "groups" / group_name(i)) for i in range(len(settings))]
+    if writer:
+        _start_files(out, spec, record, settings, done, keys)
+
+    bar = Progress(sum(steps), sum(x for x, d in zip(steps, done) if d),
+                   f"sweep {sum(done)}/{len(settings)} groups", progress and writer)
+    chunks = [0]
+
+    def on_chunk(info):
+        chunks[0] += 1
+        bar.chunk(info)
+
+    per = []
+    finished = True
+    for i, s in enumerate(settings):
+        name = group_name(i)
+        gdir = out / "groups" / name
+        how = _decide(gdir)
+        entry = {"name": name, "static": choices[i], "skipped": how == 2}
+        if how != 2:
+            left = None if max_chunks is None else max_chunks - chunks[0]
+            if left is not None and left <= 0:
+                finished = False
+                break
+            summary = _train_group(spec, s, name, gdir, out, how, left, writer=writer,
+                                   log=log, mesh=mesh, on_chunk=on_chunk, bar=bar,
+                                   fail_on_diverge=fail_on_diverge)
+            if not summary:
+                finished = False
+                break
+            if writer:
+                _append_group(out, spec, s, i, keys)
+            bar.describe(f"sweep {i + 1}/{len(settings)} groups")
+        else:
+            with open(gdir / "summary.json") as fh:
+                summary = json.load(fh)
+        rate = summary["mean"].get("success_rate")  # null in the file: undefined
+        entry["success_rate"] = math.nan if rate is None else rate
+        per.append(entry)
+    bar.close()
+    return {"n_groups": len(settings), "n_runs": R, "done": finished, "groups": per,
+            "results": str(out / "results.csv")}
+
+
 def run_sweep(spec: SweepSpec, out_dir, *, progress: bool = True, mesh=None,
               max_chunks: int | None = None, log=None, fail_on_diverge: bool = False) -> dict:
     """Train every group of ``spec`` into ``out_dir`` (resuming whatever is there) and
@@ -341,8 +438,7 @@ def run_sweep(spec: SweepSpec, out_dir, *, progress: bool = True, mesh=None,
     """
     import jax
 
-    from lapjax.runs import driver, runlock, tracking
-    from lapjax.train.program import budget
+    from lapjax.runs import runlock, tracking
 
     log = tracking.check(log)  # a missing package: refused before anything runs
     out = Path(out_dir)
@@ -350,9 +446,7 @@ def run_sweep(spec: SweepSpec, out_dir, *, progress: bool = True, mesh=None,
         raise InputError(f"--out: got {str(out)!r}, allowed a directory (it is a file)")
     settings = groups(spec)
     choices = group_choices(spec)
-    record = _jsonable({"format": SWEEP_FORMAT, "spec": spec.to_json(), "groups": [
-        {"name": group_name(i), "static": c, "settings": s}
-        for i, (c, s) in enumerate(zip(choices, settings))]})
+    record = _sweep_record(spec, settings, choices)
     writer = jax.process_index() == 0
     lock = None
     if writer:
@@ -360,79 +454,9 @@ def run_sweep(spec: SweepSpec, out_dir, *, progress: bool = True, mesh=None,
         lock = runlock.acquire(out)
     try:
         _check_record(out, record)
-        keys = setting_keys(spec)
-        R = n_runs(spec)
-        steps = [budget(s).env_steps * R for s in settings]
-        done = [_group_done(out / "groups" / group_name(i)) for i in range(len(settings))]
-        if writer:
-            tmp = out / "sweep.json.tmp"  # atomic: other processes may be reading it
-            tmp.write_text(jsonout.dumps(record, indent=1, sort_keys=True))
-            tmp.replace(out / "sweep.json")
-            _write_header(out / "results.csv", results_header(spec))
-            _write_header(out / "metrics.csv", ["group"] + _metric_fields())
-            for i, s in enumerate(settings):  # rebuilt from the finished groups, in order
-                if done[i]:
-                    _append_group(out, spec, s, i, keys)
-        bar = None
-        state = {"chunks": 0, "eval": None}
-        if progress and writer:
-            from tqdm import tqdm
-
-            bar = tqdm(total=sum(steps), initial=sum(x for x, d in zip(steps, done) if d),
-                       unit="step", desc=f"sweep {sum(done)}/{len(settings)} groups",
-                       dynamic_ncols=True)
-
-        def on_chunk(info):
-            state["chunks"] += 1
-            if bar is not None:
-                bar.update(info["env_steps"])
-                post = {"success": f"{info['success']:.2f}"}
-                if info["eval"] is not None:
-                    post["eval"] = f"{info['eval']:.2f}"
-                bar.set_postfix(post)
-
-        per = []
-        finished = True
-        for i, s in enumerate(settings):
-            name = group_name(i)
-            gdir = out / "groups" / name
-            how = _decide(gdir)
-            entry = {"name": name, "static": choices[i], "skipped": how == 2}
-            if how != 2:
-                left = None if max_chunks is None else max_chunks - state["chunks"]
-                if left is not None and left <= 0:
-                    finished = False
-                    break
-                tracker = tracking.make(log, gdir, root=out, prefix=name) if writer else None
-                try:
-                    summary = driver.run_training(s, spec.grid, gdir, resume=how == 1,
-                                                  progress=False, max_chunks=left, mesh=mesh,
-                                                  on_chunk=on_chunk, tracker=tracker,
-                                                  fail_on_diverge=fail_on_diverge)
-                except driver.Interrupted as e:
-                    if bar is not None:
-                        bar.close()
-                    raise driver.Interrupted(
-                        f"interrupted in group {name} after its last checkpoint; rerun the "
-                        f"same lapjax sweep command (--out {out}) to continue: finished "
-                        "groups are skipped", e.exit_code) from None
-                if not summary:
-                    finished = False
-                    break
-                if writer:
-                    _append_group(out, spec, s, i, keys)
-                if bar is not None:
-                    bar.set_description(f"sweep {i + 1}/{len(settings)} groups")
-            else:
-                with open(gdir / "summary.json") as fh:
-                    summary = json.load(fh)
-            rate = summary["mean"].get("success_rate")  # null in the file: undefined
-            entry["success_rate"] = math.nan if rate is None else rate
-            per.append(entry)
-        if bar is not None:
-            bar.close()
-        return {"n_groups": len(settings), "n_runs": R, "done": finished, "groups": per,
-                "results": str(out / "results.csv")}
+        return _run_groups(spec, out, record, settings, choices, writer, progress=progress,
+                           mesh=mesh, max_chunks=max_chunks, log=log,
+                           fail_on_diverge=fail_on_diverge)
     finally:
         if lock is not None:
             lock.release()

@@ -197,113 +197,111 @@ class Trainer(NamedTuple):
     config: TrainConfig
 
 
-def make_train(config: TrainConfig, env) -> Trainer:
-    """Closures over ``config`` and ``env``: ``init(key, hp)``, ``chunk(ts, hp,
-    start_iter)``, ``evaluate(actor_vars, hp, lesion_keys, episode_length)``."""
-    cfg = config
-    agent = DDPG(env.observation_size, env.action_size, cfg.network)
+class _Replay(NamedTuple):
+    """A replay buffer as the training loop uses it (ring/brax transitions, or hindsight
+    episodes): ``init(key)``, ``insert(buf, state, action, next_state, terminal, frozen)``,
+    ``sample(buf, hp, update_hp) -> (buf, Transition batch)``.  ``masked``: the insert
+    writes back the rows a frozen run would overwrite, so only the buffer's pointers and
+    key need selecting (:func:`_freeze`); brax's queue has no such insert."""
+
+    init: Any
+    insert: Any
+    sample: Any
+    masked: bool
+
+
+def _hindsight_replay(cfg: TrainConfig, env) -> _Replay:
+    """Episodes stored as mechanism states; the env recomputes obs and reward at sampling
+    time for the stored or a hindsight goal, with ``n_step`` returns (:mod:`lapjax.agents.her`)."""
+    if not all(hasattr(env, a) for a in ("goal_transition", "achieved_goal", "goal_size")):
+        raise ValueError("replay 'her' needs an env with goal_transition / achieved_goal")
+    if not getattr(env, "episode_length", None):
+        raise ValueError("replay 'her' needs an env that keeps its own episode_length")
+    buffer = her.HERReplay(cfg.buffer_size, cfg.num_envs, her.dummy_row(env, env.params),
+                           env.goal_size, cfg.batch_size, env.episode_length)
+
+    def insert(buf, state, action, nxt, terminal, frozen):
+        rows = her.HERRow(mech=state.pipeline_state, action=action)
+        achieved = jax.vmap(env.achieved_goal)(nxt.pipeline_state)
+        return buffer.insert(buf, rows, achieved, nxt.done, keep=frozen)
+
+    def sample(buf, hp: HParams, upd: UpdateHParams):
+        buf, s = buffer.sample(buf, hp.her_ratio)
+        if cfg.n_step == 1:
+            return buf, her.transitions(env, hp.env, s)
+        return buf, her.nstep_transitions(env, hp.env, buffer, buf, s, cfg.n_step, upd.gamma)
+
+    return _Replay(buffer.init, insert, sample, True)
+
+
+def _transition_replay(cfg: TrainConfig, env) -> _Replay:
+    """(obs, action, reward, next obs, discount mask) rows: ``ring`` or brax's ``brax``."""
+    f32 = jnp.float32
+    dummy = Transition(obs=jnp.zeros((env.observation_size,), f32),
+                       action=jnp.zeros((env.action_size,), f32), reward=jnp.zeros((), f32),
+                       next_obs=jnp.zeros((env.observation_size,), f32),
+                       discount_mask=jnp.zeros((), f32))
+    buffer = make_buffer(cfg.replay, cfg.buffer_size, dummy, cfg.batch_size)
+    masked = cfg.replay != "brax"
+
+    def insert(buf, state, action, nxt, terminal, frozen):
+        tr = Transition(obs=state.obs, action=action, reward=nxt.reward.astype(f32),
+                        next_obs=nxt.obs, discount_mask=1.0 - terminal.astype(f32))
+        return buffer.insert_internal(buf, tr, keep=frozen) if masked else \
+            buffer.insert_internal(buf, tr)
+
+    def sample(buf, hp: HParams, upd: UpdateHParams):
+        return buffer.sample_internal(buf)
+
+    return _Replay(buffer.init, insert, sample, masked)
+
+
+class _Resets(NamedTuple):
+    """Where a finished env restarts: ``pool(ts, hp, frozen) -> (ts, pool)`` once per
+    chunk, ``fresh(hp, pool, key) -> env states`` (one per env) every iteration."""
+
+    pool: Any
+    fresh: Any
+
+
+def _resets(cfg: TrainConfig, env, v_reset) -> _Resets:
+    """``task_pool = 0``: ``env.reset_fn`` (a planned lesion per reset); ``P > 0``: a pool
+    of P lesions planned per chunk, drawn uniformly, with fresh initial joints."""
     n = cfg.num_envs
-    dummy = Transition(
-        obs=jnp.zeros((env.observation_size,), jnp.float32),
-        action=jnp.zeros((env.action_size,), jnp.float32),
-        reward=jnp.zeros((), jnp.float32),
-        next_obs=jnp.zeros((env.observation_size,), jnp.float32),
-        discount_mask=jnp.zeros((), jnp.float32),
-    )
-    use_her = cfg.replay == "her"
-    if use_her:
-        if not all(hasattr(env, a) for a in ("goal_transition", "achieved_goal", "goal_size")):
-            raise ValueError("replay 'her' needs an env with goal_transition / achieved_goal")
-        if not getattr(env, "episode_length", None):
-            raise ValueError("replay 'her' needs an env that keeps its own episode_length")
-        buffer = her.HERReplay(cfg.buffer_size, n, her.dummy_row(env, env.params),
-                               env.goal_size, cfg.batch_size, env.episode_length)
-    else:
-        buffer = make_buffer(cfg.replay, cfg.buffer_size, dummy, cfg.batch_size)
-    v_reset = jax.vmap(env.reset_fn, in_axes=(None, 0))
-    v_step = jax.vmap(env.step_fn, in_axes=(None, 0, 0))
-    get_min_steps = min_steps_fn(env)
-
-    def init(key: Array, hp: HParams) -> TrainState:
-        k_agent, k_buf, k_env, k_noise, key = jax.random.split(key, 5)
-        return TrainState(
-            agent=agent.init(k_agent, hp.update),
-            buffer=buffer.init(k_buf),
-            env_state=v_reset(hp.env, jax.random.split(k_env, n)),
-            ep_return=jnp.zeros((n,), jnp.float32),
-            ep_steps=jnp.zeros((n,), jnp.int32),
-            noise=jax.random.normal(k_noise, (n, env.action_size), jnp.float32),
-            episodes=jnp.zeros((), jnp.int32),
-            env_steps=jnp.zeros((), jnp.int32),
-            updates=jnp.zeros((), jnp.int32),
-            key=key,
-        )
-
-    def _progress(i: Array, hp: HParams) -> Array:
-        return i.astype(jnp.float32) / jnp.maximum(hp.horizon - 1.0, 1.0)
-
-    def _update_phase(ts: TrainState, hp: HParams, i: Array, key: Array, frozen: Array):
-        lr_scale = cosine_scale(_progress(i, hp), hp.lr_final)
-        upd = hp.update.replace(actor_lr=hp.update.actor_lr * lr_scale,
-                                critic_lr=hp.update.critic_lr * lr_scale)
-
-        def one(carry, j):
-            agent_state, buf, bad = carry
-            if use_her:
-                buf, sample = buffer.sample(buf, hp.her_ratio)
-                batch = (her.transitions(env, hp.env, sample) if cfg.n_step == 1 else
-                         her.nstep_transitions(env, hp.env, buffer, buf, sample, cfg.n_step,
-                                               upd.gamma))
-            else:
-                buf, batch = buffer.sample_internal(buf)
-            phase = i // cfg.update_every
-            do_actor = ((phase * cfg.updates_per_iter + j) % cfg.network.policy_delay) == 0
-            if cfg.network.policy_delay == 1:
-                do_actor = True
-            new, info = agent.update(
-                agent_state, batch, upd, jax.random.fold_in(key, j), do_actor
-            )
-            # a non-finite loss or weight freezes the run: this and every later update
-            # keep the last finite agent state (checked here, beside the optimiser's
-            # elementwise update, where the check and the select are cheapest)
-            bad = jnp.logical_or(bad, jnp.logical_not(_finite(info, new)))
-            agent_state = jax.tree.map(lambda a, b: jnp.where(bad, a, b), agent_state, new)
-            return (agent_state, buf, bad), info
-
-        (agent_state, buf, bad), infos = jax.lax.scan(
-            one, (ts.agent, ts.buffer, frozen), jnp.arange(cfg.updates_per_iter)
-        )
-        ts = ts.replace(agent=agent_state, buffer=buf,
-                        updates=ts.updates + cfg.updates_per_iter)
-        return ts, jax.tree.map(jnp.mean, infos), bad
-
-    def _no_update(ts, hp, i, key, frozen):
-        z = jnp.zeros((), jnp.float32)
-        return ts, {"actor_loss": z, "critic_loss": z, "q": z}, frozen
-
-    use_pool = cfg.task_pool > 0
-    if use_pool and not (hasattr(env, "sample_task") and hasattr(env, "task_state")):
+    if cfg.task_pool == 0:
+        return _Resets(lambda ts, hp, frozen: (ts, None),
+                       lambda hp, pool, key: v_reset(hp.env, jax.random.split(key, n)))
+    if not (hasattr(env, "sample_task") and hasattr(env, "task_state")):
         raise ValueError("task_pool > 0 needs an env with sample_task and task_state")
 
-    def _fresh_states(hp: HParams, pool, key):
-        if not use_pool:
-            return v_reset(hp.env, jax.random.split(key, n))
+    def pool(ts: TrainState, hp: HParams, frozen):
+        key, k_pool = jax.random.split(ts.key)
+        ts = ts.replace(key=jnp.where(frozen, ts.key, key))  # a frozen run's key stays
+        return ts, jax.vmap(env.sample_task, in_axes=(None, 0))(
+            hp.env, jax.random.split(k_pool, cfg.task_pool))
+
+    def fresh(hp: HParams, tasks, key):
         k_idx, k_q = jax.random.split(key)
         idx = jax.random.randint(k_idx, (n,), 0, cfg.task_pool)
-        tasks = jax.tree.map(lambda x: x[idx], pool)
+        picked = jax.tree.map(lambda x: x[idx], tasks)
         q0 = jax.random.uniform(k_q, (n, env.action_size), jnp.float32,
                                 hp.env.init_low, hp.env.init_high)
-        return jax.vmap(env.task_state, in_axes=(None, 0, 0))(hp.env, tasks, q0)
+        return jax.vmap(env.task_state, in_axes=(None, 0, 0))(hp.env, picked, q0)
 
-    # a frozen run's buffer: "her" and "ring" rewrite the rows they would overwrite
-    # (``keep``), so only their pointers and key are selected; brax's queue has no such
-    # insert, and its whole buffer is selected each iteration
-    masked_insert = cfg.replay != "brax"
+    return _Resets(pool, fresh)
 
-    def _iteration(ts: TrainState, i: Array, hp: HParams, pool, frozen: Array):
-        key, k_act, k_reset, k_upd = jax.random.split(ts.key, 4)
-        obs = ts.env_state.obs
-        mu = agent.policy(ts.agent.actor, obs)
+
+def _progress(i: Array, hp: HParams) -> Array:
+    """Fraction of the run's iterations done at iteration ``i`` (the schedules' clock)."""
+    return i.astype(jnp.float32) / jnp.maximum(hp.horizon - 1.0, 1.0)
+
+
+def _behaviour(cfg: TrainConfig, agent: DDPG):
+    """``act(ts, i, hp, key) -> (action, epsilon, ou noise state)``: the actor's action
+    with the configured exploration, uniform random during warm-up."""
+
+    def act(ts: TrainState, i: Array, hp: HParams, k_act: Array):
+        mu = agent.policy(ts.agent.actor, ts.env_state.obs)
         eps = linear_epsilon(ts.episodes.astype(jnp.float32), hp.eps_start, hp.eps_end,
                              hp.eps_decay_episodes)
         noise_std = hp.noise_std * linear_scale(_progress(i, hp), hp.noise_final)
@@ -312,104 +310,145 @@ def make_train(config: TrainConfig, env) -> Trainer:
             k_act, k_ou = jax.random.split(k_act)
             noise = ou_step(noise, k_ou, hp.ou_theta)
         action = explore(mu, k_act, cfg.exploration, eps, noise_std, noise)
-        warm = i * n < cfg.warmup_steps  # unbatched: iteration index only
         if cfg.warmup_steps > 0:
+            warm = i * cfg.num_envs < cfg.warmup_steps  # unbatched: iteration index only
             rand = jax.random.uniform(jax.random.fold_in(k_act, 1), action.shape,
                                       minval=-1.0, maxval=1.0)
             action = jnp.where(warm, rand, action)
+        return action, eps, noise
 
+    return act
+
+
+def _finite(info: dict, agent_state) -> Array:
+    """An update's losses and the agent's new weights (actor and critic: the optimiser
+    and target states follow from them) are all finite; one reduction."""
+    total = sum(jnp.sum(x) for x in jax.tree.leaves((agent_state.actor, agent_state.critic))
+                if jnp.issubdtype(x.dtype, jnp.floating))  # inf or NaN anywhere -> not finite
+    return jnp.isfinite(info["critic_loss"] + info["actor_loss"]) & jnp.isfinite(total)
+
+
+def _updates(cfg: TrainConfig, agent: DDPG, replay: _Replay):
+    """``phase(ts, hp, i, key, frozen) -> (ts, mean losses, frozen)``: the
+    ``updates_per_iter`` gradient updates of iteration ``i`` (learning rates on their
+    cosine schedule).  A non-finite loss or weight freezes the run: this and every later
+    update keep the last finite agent state (checked beside the optimiser's elementwise
+    update, where the check and the select are cheapest)."""
+
+    def phase(ts: TrainState, hp: HParams, i: Array, key: Array, frozen: Array):
+        lr_scale = cosine_scale(_progress(i, hp), hp.lr_final)
+        upd = hp.update.replace(actor_lr=hp.update.actor_lr * lr_scale,
+                                critic_lr=hp.update.critic_lr * lr_scale)
+
+        def one(carry, j):
+            agent_state, buf, bad = carry
+            buf, batch = replay.sample(buf, hp, upd)
+            phase_i = i // cfg.update_every
+            do_actor = ((phase_i * cfg.updates_per_iter + j) % cfg.network.policy_delay) == 0
+            if cfg.network.policy_delay == 1:
+                do_actor = True
+            new, info = agent.update(agent_state, batch, upd, jax.random.fold_in(key, j),
+                                     do_actor)
+            bad = jnp.logical_or(bad, jnp.logical_not(_finite(info, new)))
+            agent_state = jax.tree.map(lambda a, b: jnp.where(bad, a, b), agent_state, new)
+            return (agent_state, buf, bad), info
+
+        (agent_state, buf, bad), infos = jax.lax.scan(
+            one, (ts.agent, ts.buffer, frozen), jnp.arange(cfg.updates_per_iter))
+        ts = ts.replace(agent=agent_state, buffer=buf, updates=ts.updates + cfg.updates_per_iter)
+        return ts, jax.tree.map(jnp.mean, infos), bad
+
+    def none(ts, hp, i, key, frozen):
+        z = jnp.zeros((), jnp.float32)
+        return ts, {"actor_loss": z, "critic_loss": z, "q": z}, frozen
+
+    return phase, none
+
+
+def _freeze(now: Array, old: TrainState, new: TrainState, masked: bool) -> TrainState:
+    """``old`` where ``now`` (a run that diverged keeps its state from before this
+    iteration), else ``new``.  The agent is not selected: the update phase already kept
+    its last finite update.  Nor are the buffer's large arrays when its insert was
+    ``masked`` (:class:`_Replay`): a frozen run writes back the rows it would overwrite."""
+    sel = lambda a, b: jnp.where(now, a, b)  # noqa: E731
+    if masked:
+        buf = jax.tree.map(lambda a, b: b if b.ndim >= 2 else sel(a, b), old.buffer, new.buffer)
+    else:
+        buf = jax.tree.map(sel, old.buffer, new.buffer)
+    rest = {f.name: jax.tree.map(sel, getattr(old, f.name), getattr(new, f.name))
+            for f in dataclasses.fields(TrainState) if f.name not in ("buffer", "agent")}
+    return new.replace(buffer=buf, **rest)
+
+
+def make_train(config: TrainConfig, env) -> Trainer:
+    """Closures over ``config`` and ``env``: ``init(key, hp)``, ``chunk(ts, hp,
+    start_iter)``, ``evaluate(actor_vars, hp, lesion_keys, episode_length)``.  The
+    optional features come from small pieces chosen once here: the replay
+    (:func:`_hindsight_replay` or :func:`_transition_replay`), the behaviour action
+    (:func:`_behaviour`), the resets (:func:`_resets`) and the update phase (:func:`_updates`)."""
+    cfg, n = config, config.num_envs
+    agent = DDPG(env.observation_size, env.action_size, cfg.network)
+    replay = _hindsight_replay(cfg, env) if cfg.replay == "her" else _transition_replay(cfg, env)
+    v_reset = jax.vmap(env.reset_fn, in_axes=(None, 0))
+    v_step = jax.vmap(env.step_fn, in_axes=(None, 0, 0))
+    resets = _resets(cfg, env, v_reset)
+    act = _behaviour(cfg, agent)
+    update_phase, no_update = _updates(cfg, agent, replay)
+    get_min_steps = min_steps_fn(env)
+
+    def init(key: Array, hp: HParams) -> TrainState:
+        k_agent, k_buf, k_env, k_noise, key = jax.random.split(key, 5)
+        return TrainState(
+            agent=agent.init(k_agent, hp.update), buffer=replay.init(k_buf),
+            env_state=v_reset(hp.env, jax.random.split(k_env, n)),
+            ep_return=jnp.zeros((n,), jnp.float32), ep_steps=jnp.zeros((n,), jnp.int32),
+            noise=jax.random.normal(k_noise, (n, env.action_size), jnp.float32),
+            episodes=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32),
+            updates=jnp.zeros((), jnp.int32), key=key)
+
+    def iteration(ts: TrainState, i: Array, hp: HParams, pool, frozen: Array):
+        """One env step of every env, its transitions stored, then the updates if due."""
+        key, k_act, k_reset, k_upd = jax.random.split(ts.key, 4)
+        action, eps, noise = act(ts, i, hp, k_act)
         nxt = v_step(hp.env, ts.env_state, action)
         done = nxt.done > 0.5
-        truncated = nxt.info["truncation"] > 0.5
-        terminal = jnp.logical_and(done, jnp.logical_not(truncated))
-        if use_her:  # the env recomputes obs/reward at sampling time (lapjax.agents.her)
-            rows = her.HERRow(mech=ts.env_state.pipeline_state, action=action)
-            achieved = jax.vmap(env.achieved_goal)(nxt.pipeline_state)
-            buf = buffer.insert(ts.buffer, rows, achieved, nxt.done, keep=frozen)
-        else:
-            tr = Transition(
-                obs=obs,
-                action=action,
-                reward=nxt.reward.astype(jnp.float32),
-                next_obs=nxt.obs,
-                discount_mask=1.0 - terminal.astype(jnp.float32),
-            )
-            buf = (buffer.insert_internal(ts.buffer, tr, keep=frozen) if masked_insert else
-                   buffer.insert_internal(ts.buffer, tr))
-
-        ep_return = ts.ep_return + nxt.reward
-        ep_steps = ts.ep_steps + 1
-        success = nxt.info["success"] > 0.5
-        fresh = _fresh_states(hp, pool, k_reset)
-        env_state = _where_tree(done, fresh, nxt)
+        terminal = jnp.logical_and(done, jnp.logical_not(nxt.info["truncation"] > 0.5))
+        buf = replay.insert(ts.buffer, ts.env_state, action, nxt, terminal, frozen)
+        ep_return, ep_steps = ts.ep_return + nxt.reward, ts.ep_steps + 1
+        if cfg.exploration == "ou":  # a finished episode redraws its noise state
+            noise = jnp.where(done[:, None], jax.random.normal(
+                jax.random.fold_in(k_reset, 7), noise.shape), noise)
         ts = ts.replace(
-            buffer=buf,
-            env_state=env_state,
-            ep_return=jnp.where(done, 0.0, ep_return),
-            ep_steps=jnp.where(done, 0, ep_steps),
-            noise=noise if cfg.exploration != "ou" else jnp.where(
-                done[:, None], jax.random.normal(jax.random.fold_in(k_reset, 7), noise.shape),
-                noise),
-            episodes=ts.episodes + jnp.sum(done).astype(jnp.int32),
-            env_steps=ts.env_steps + n,
-            key=key,
-        )
+            buffer=buf, env_state=_where_tree(done, resets.fresh(hp, pool, k_reset), nxt),
+            ep_return=jnp.where(done, 0.0, ep_return), ep_steps=jnp.where(done, 0, ep_steps),
+            noise=noise, episodes=ts.episodes + jnp.sum(done).astype(jnp.int32),
+            env_steps=ts.env_steps + n, key=key)
         learn = jnp.logical_and((i + 1) % cfg.update_every == 0,
                                 (i + 1) * n >= cfg.warmup_steps)
-        ts, info, bad = jax.lax.cond(learn, _update_phase, _no_update, ts, hp, i, k_upd,
-                                     frozen)
-        out = ChunkOut(done, ep_return, ep_steps, success,
-                       info["critic_loss"], info["actor_loss"], info["q"], eps, bad)
-        return ts, out
+        ts, info, bad = jax.lax.cond(learn, update_phase, no_update, ts, hp, i, k_upd, frozen)
+        return ts, ChunkOut(done, ep_return, ep_steps, nxt.info["success"] > 0.5,
+                            info["critic_loss"], info["actor_loss"], info["q"], eps, bad)
 
     def chunk(ts: TrainState, hp: HParams, start_iter: Array):
-        """``cfg.chunk_iters`` iterations from iteration index ``start_iter`` (unbatched)."""
+        """``cfg.chunk_iters`` iterations from iteration index ``start_iter`` (unbatched);
+        a run frozen before or during it keeps its state, its outputs masked."""
         iters = start_iter + jnp.arange(cfg.chunk_iters, dtype=jnp.int32)
         frozen = jnp.zeros((), bool) if hp.frozen is None else hp.frozen
-        pool = None
-        if use_pool:
-            key, k_pool = jax.random.split(ts.key)
-            ts = ts.replace(key=jnp.where(frozen, ts.key, key))  # a frozen run's key stays
-            pool = jax.vmap(env.sample_task, in_axes=(None, 0))(
-                hp.env, jax.random.split(k_pool, cfg.task_pool))
+        ts, pool = resets.pool(ts, hp, frozen)
 
         def body(carry, i):
             old, frozen = carry
-            new, out = _iteration(old, i, hp, pool, frozen)
+            new, out = iteration(old, i, hp, pool, frozen)
             now = out.frozen  # frozen before, or an update of this iteration diverged
-            new = _freeze(now, old, new)
             nan = jnp.full((), jnp.nan, jnp.float32)
             out = out._replace(done=jnp.logical_and(out.done, jnp.logical_not(now)),
                                critic_loss=jnp.where(frozen, nan, out.critic_loss),
                                actor_loss=jnp.where(frozen, nan, out.actor_loss),
                                q=jnp.where(frozen, nan, out.q), frozen=now)
-            return (new, now), out
+            return (_freeze(now, old, new, replay.masked), now), out
 
         (ts, _), out = jax.lax.scan(body, (ts, frozen), iters)
         return ts, out
-
-    def _finite(info: dict, agent_state) -> Array:
-        """An update's losses and the agent's new weights (actor and critic: the
-        optimiser and target states follow from them) are all finite; one reduction."""
-        total = sum(jnp.sum(x) for x in jax.tree.leaves((agent_state.actor, agent_state.critic))
-                    if jnp.issubdtype(x.dtype, jnp.floating))  # inf or NaN anywhere -> not finite
-        return jnp.isfinite(info["critic_loss"] + info["actor_loss"]) & jnp.isfinite(total)
-
-    def _freeze(now: Array, old: TrainState, new: TrainState) -> TrainState:
-        """``old`` where ``now`` (a run that diverged keeps its state from before this
-        iteration), else ``new``.  The agent is not selected: the update phase already
-        kept its last finite update.  Nor are the buffer's large arrays when its insert
-        was masked (see ``masked_insert``): a frozen run writes back the rows it would
-        overwrite."""
-        sel = lambda a, b: jnp.where(now, a, b)  # noqa: E731
-        if masked_insert:
-            buf = jax.tree.map(lambda a, b: b if b.ndim >= 2 else sel(a, b),
-                               old.buffer, new.buffer)
-        else:
-            buf = jax.tree.map(sel, old.buffer, new.buffer)
-        rest = {f.name: jax.tree.map(sel, getattr(old, f.name), getattr(new, f.name))
-                for f in dataclasses.fields(TrainState) if f.name not in ("buffer", "agent")}
-        return new.replace(buffer=buf, **rest)
 
     def evaluate(actor_vars: PyTree, hp: HParams, lesion_keys: Array,
                  episode_length: int) -> EvalOut:
