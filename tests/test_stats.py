@@ -86,3 +86,49 @@ def test_scipy_bootstrap_ci_is_scipys_interval_and_too_few_seeds_is_none():
     got = stats.scipy_bootstrap_ci(x, n_resamples=500, seed=4)
     assert got == pytest.approx((ci.low, ci.high), rel=1e-12)
     assert all(math.isnan(v) for v in stats.scipy_bootstrap_ci([0.5]))
+
+
+# ------------------------------------------------ probability of improvement (Agarwal et al. 2021)
+
+
+def _poi_direct(x, y):
+    """P(X > Y) by a double loop over the pairs, ties one half."""
+    total = 0.0
+    for a in x:
+        for b in y:
+            total += 1.0 if a > b else 0.5 if a == b else 0.0
+    return total / (len(x) * len(y))
+
+
+def test_probability_of_improvement_is_the_pairwise_count():
+    import math
+
+    from scipy.stats import mannwhitneyu
+
+    rng = np.random.default_rng(5)
+    cases = [([0.9, 0.95, 0.97], [0.5, 0.95, 0.99, 0.2]),  # a tie across the two
+             ([1.0, 1.0, 1.0], [1.0, 1.0]),  # all ties: 0.5
+             ([math.inf, 3e4, 5e4], [math.inf, math.inf, 2e4]),  # censored seeds
+             (list(rng.integers(0, 4, 7).astype(float)), list(rng.integers(0, 4, 9).astype(float)))]
+    for x, y in cases:
+        p = stats.probability_of_improvement(x, y)
+        assert p == pytest.approx(_poi_direct(x, y), abs=1e-12)
+        if all(map(math.isfinite, x + y)):
+            u = mannwhitneyu(x, y, method="asymptotic").statistic  # U of x (ties one half)
+            assert p == pytest.approx(u / (len(x) * len(y)), abs=1e-12)
+        assert stats.probability_of_improvement(y, x) == pytest.approx(1.0 - p, abs=1e-12)
+    # fewer steps is better: negate; a censored seed (inf -> -inf) loses to every finite one
+    assert stats.probability_of_improvement([-3e4], [-math.inf]) == 1.0
+    assert stats.probability_of_improvement([-math.inf], [-math.inf]) == 0.5
+
+
+def test_probability_of_improvement_ci_brackets_it_and_tightens():
+    rng = np.random.default_rng(6)
+    x, y = rng.normal(1.0, 1.0, 10), rng.normal(0.0, 1.0, 10)
+    p = stats.probability_of_improvement(x, y)
+    lo, hi = stats.probability_of_improvement_ci(x, y, n_resamples=2000)
+    assert lo <= p <= hi and 0.0 <= lo and hi <= 1.0
+    xs, ys = np.repeat(x, 4), np.repeat(y, 4)  # 4x the seeds, same distribution
+    lo4, hi4 = stats.probability_of_improvement_ci(xs, ys, n_resamples=2000)
+    assert hi4 - lo4 < hi - lo
+    assert all(math.isnan(v) for v in stats.probability_of_improvement_ci([1.0], [0.0, 1.0]))

@@ -129,6 +129,37 @@ def test_iqm_by_hand_and_cis_equal_a_direct_scipy_bootstrap(res):
     assert res["n_resamples"] == N_BOOT and res["bootstrap_seed"] == SEED
 
 
+def test_probability_of_improvement_of_every_pair(res):
+    """Every pair (a ranked above b) once; P(a better) from the seeds by a direct double
+    loop -- final success higher is better, env steps fewer (censored = worst, ties 1/2)."""
+    import math
+
+    def direct(x, y, better):
+        t = sum(1.0 if better(a, b) else 0.5 if a == b else 0.0 for a in x for b in y)
+        return t / (len(x) * len(y))
+
+    settings = res["settings"]
+    pairs = res["probability_of_improvement"]
+    assert len(pairs) == len(settings) * (len(settings) - 1) // 2
+    by_label = {s["label"]: s for s in settings}
+    rank = {s["label"]: s["rank"] for s in settings}
+    for p in pairs:
+        a, b = by_label[p["a"]], by_label[p["b"]]
+        assert rank[p["a"]] < rank[p["b"]]
+        fs = direct(a["final_success"]["per_seed"], b["final_success"]["per_seed"],
+                    lambda u, v: u > v)
+        st = direct(a["steps_to_target"]["per_seed"], b["steps_to_target"]["per_seed"],
+                    lambda u, v: u < v)
+        assert p["final_success"]["p"] == pytest.approx(fs, abs=1e-12)
+        assert p["steps_to_target"]["p"] == pytest.approx(st, abs=1e-12)
+        for key in ("final_success", "steps_to_target"):
+            lo, hi = p[key]["ci"]
+            assert math.isnan(lo) or lo <= p[key]["p"] <= hi
+    assert any(math.isinf(x) for s in settings for x in s["steps_to_target"]["per_seed"])
+    text = sweep_report.format_table(res)
+    assert "probability of improvement" in text and f"{pairs[0]['a']}  vs  {pairs[0]['b']}" in text
+
+
 def test_censored_seeds_count_as_inf_not_dropped(res):
     b = _named(res, "B")
     st = b["steps_to_target"]
@@ -191,7 +222,9 @@ def test_json_summary_csv_and_figures(tmp_path, capsys):
     assert sweep_report.run(_args(d, "--no-plot", "--target", "0.9")) == 0
     table = capsys.readouterr().out.splitlines()
     assert "reward=sparse" in table[3] and "env.success_bonus=10.0" in table[3]
-    assert "not reached" in table[-1] and "0/4" in table[-1]
+    end = next(i for i, line in enumerate(table) if line.startswith("probability of improvement"))
+    assert "not reached" in table[end - 1] and "0/4" in table[end - 1]
+    assert len(table) - end - 1 == 4 * 3 // 2  # one line per pair of settings
 
 
 def test_one_setting_and_one_seed(tmp_path):

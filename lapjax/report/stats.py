@@ -138,6 +138,47 @@ def scipy_bootstrap_ci(values: Sequence[float], statistic: Callable = iqm_along,
     return censored_quantile(dist, a), censored_quantile(dist, 1.0 - a)
 
 
+def probability_of_improvement(x: Sequence[float], y: Sequence[float]) -> float:
+    """``P(X > Y)`` of one seed of X against one of Y (Agarwal et al. 2021, the
+    Mann-Whitney U statistic over ``len(x) * len(y)``): the fraction of pairs in which X's
+    value is larger, a tie counting one half.  ``inf`` (a censored seed) is larger than
+    every finite value and ties with ``inf``; for "fewer env steps is better" pass the
+    values negated (``-inf`` then ranks below every finite value)."""
+    a = np.asarray(x, np.float64).ravel()[:, None]
+    b = np.asarray(y, np.float64).ravel()[None, :]
+    if a.size == 0 or b.size == 0:
+        return math.nan
+    return float(np.mean((a > b) + 0.5 * (a == b)))
+
+
+def probability_of_improvement_ci(x: Sequence[float], y: Sequence[float], *,
+                                  n_resamples: int = 9999, level: float = 0.95,
+                                  seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap CI of :func:`probability_of_improvement`, the seeds of X and
+    of Y resampled independently (stratified, ``scipy.stats.bootstrap`` with two samples,
+    ``paired=False``); fewer than two seeds on a side: ``(nan, nan)``."""
+    from scipy import stats as sps
+
+    a = np.asarray(x, np.float64).ravel()
+    b = np.asarray(y, np.float64).ravel()
+    if a.size < 2 or b.size < 2:
+        return math.nan, math.nan
+
+    def stat(u, v, axis=-1):
+        u, v = np.moveaxis(u, axis, -1), np.moveaxis(v, axis, -1)
+        return np.mean((u[..., :, None] > v[..., None, :]) + 0.5 * (u[..., :, None] == v[..., None, :]),
+                       axis=(-2, -1))
+
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", sps.DegenerateDataWarning)  # all pairs equal
+        res = sps.bootstrap((a, b), stat, n_resamples=n_resamples, vectorized=True,
+                            paired=False, confidence_level=level, method="percentile",
+                            rng=np.random.default_rng(seed))
+    return float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
 def performance_profile(scores: Sequence[float], taus: Sequence[float]) -> np.ndarray:
     """Fraction of runs whose score is strictly above each ``tau`` (Agarwal et al. 2021's
     run-score distribution: ``P(score > tau)``)."""

@@ -31,7 +31,16 @@ runs are its seeds.  Per setting the report gives, following Agarwal et al. (202
   :func:`lapjax.runs.driver.run_training` froze it there) counts as success 0 at that
   evaluation and after, so it is censored for steps to target; the table names it;
 * a ranking: by final-success IQM (higher first), then env steps to target (fewer
-  first, not reached last), then file order.
+  first, not reached last), then file order;
+* for every pair of settings (a ranked above b), the **probability of improvement**
+  ``P(a better than b)``: the fraction of (seed of a, seed of b) pairs in which a's seed
+  is better, a tie counting one half (Agarwal et al.'s P(X > Y), the Mann-Whitney U over
+  the number of pairs; :func:`lapjax.report.stats.probability_of_improvement`), in final
+  success and in env steps to target (a censored seed is worse than one that got there;
+  two censored seeds tie), with a stratified-bootstrap CI (each setting's seeds
+  resampled on their own); a CI that excludes 0.5 separates the two.  In the JSON
+  (``probability_of_improvement``), ``DIR/report/improvement.csv`` and, for up to 8
+  settings, the table.
 
 **Stratified bootstrap.**  Agarwal et al. resample runs *within each stratum* -- each
 task, or here each setting -- independently and with replacement, so every bootstrap
@@ -286,13 +295,15 @@ def report(sweep_dir, target: float = 0.95, *, plot: bool = True, n_resamples: i
     settings.sort(key=_rank_key)
     for i, s in enumerate(settings):
         s["rank"] = i + 1
+    poi = _improvements(settings, int(n_resamples), float(level), int(seed))
 
     out = Path(sweep_dir) / REPORT_DIR
     if out.exists() and not out.is_dir():
         raise InputError(f"DIR/{REPORT_DIR}: got {str(out)!r} (a file), allowed a directory the report can write")
     try:
         out.mkdir(exist_ok=True)
-        files = [str(_write_summary(out / "summary.csv", settings))]
+        files = [str(_write_summary(out / "summary.csv", settings)),
+                 str(_write_poi(out / "improvement.csv", poi))]
         if plot:
             files += [str(p) for p in _plot(out, settings, float(target), level)]
     except OSError as e:
@@ -305,7 +316,39 @@ def report(sweep_dir, target: float = 0.95, *, plot: bool = True, n_resamples: i
     return {"sweep_dir": str(sweep_dir), "target": float(target), "level": float(level),
             "n_resamples": int(n_resamples), "bootstrap_seed": int(seed),
             "settings": settings, "varying": varying, "fixed": fixed,
-            "runs": len(runs), "files": files}
+            "probability_of_improvement": poi, "runs": len(runs), "files": files}
+
+
+def _improvements(settings: list[dict], n_resamples: int, level: float, seed: int) -> list[dict]:
+    """Every pair (a ranked above b): the probability of improvement of a over b
+    (:func:`lapjax.report.stats.probability_of_improvement`, with its stratified-bootstrap
+    CI) in final success (higher is better) and in env steps to the target (fewer is
+    better; a censored seed is worse than any that reached it, two censored seeds tie)."""
+    out = []
+    ci = dict(n_resamples=n_resamples, level=level, seed=seed)
+    for i, a in enumerate(settings):
+        for b in settings[i + 1:]:
+            row = {"a": a["label"], "b": b["label"]}
+            for key, sign in (("final_success", 1.0), ("steps_to_target", -1.0)):
+                x = sign * np.asarray(a[key]["per_seed"], np.float64)
+                y = sign * np.asarray(b[key]["per_seed"], np.float64)
+                row[key] = {"p": stats.probability_of_improvement(x, y),
+                            "ci": list(stats.probability_of_improvement_ci(x, y, **ci))}
+            out.append(row)
+    return out
+
+
+def _write_poi(path: Path, poi: list[dict]) -> Path:
+    """DIR/report/improvement.csv: one row per pair of settings."""
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(["a", "b", "final_success_p", "final_success_ci_low", "final_success_ci_high",
+                    "steps_to_target_p", "steps_to_target_ci_low", "steps_to_target_ci_high"])
+        for r in poi:
+            fs, st = r["final_success"], r["steps_to_target"]
+            w.writerow([r["a"], r["b"]] + [repr(float(v)) for v in
+                                          (fs["p"], *fs["ci"], st["p"], *st["ci"])])
+    return path
 
 
 # ------------------------------------------------------------------------------ output
@@ -368,7 +411,26 @@ def format_table(res: dict) -> str:
     tail = [f"diverged: {s['label']}, seed {d['seed']} (run {d['run']}, group {s['group']}) at "
             f"env step {d['env_step']:.0f} ({d['loss']}): counted as success 0 from there"
             for s in res["settings"] for d in s.get("diverged", [])]
-    return "\n".join(head + lines + tail)
+    return "\n".join(head + lines + tail + _format_poi(res))
+
+
+def _format_poi(res: dict, most: int = 8) -> list[str]:
+    """Lines of the pairwise probabilities of improvement (up to ``most`` settings)."""
+    poi = res.get("probability_of_improvement") or []
+    if not poi or len(res["settings"]) > most:
+        return [f"probability of improvement: {len(poi)} pairs in the JSON and "
+                "report/improvement.csv"] if poi else []
+    pct = round(100 * res["level"])
+    lines = [f"probability of improvement P(a better than b) [{pct}% CI]; separated when the "
+             "CI excludes 0.5:"]
+    for r in poi:
+        parts = []
+        for key, name in (("final_success", "final success"), ("steps_to_target", "env steps")):
+            p, (lo, hi) = r[key]["p"], r[key]["ci"]
+            sep = "" if (math.isnan(lo) or lo <= 0.5 <= hi) else " *"
+            parts.append(f"{name} {p:.2f} [{lo:.2f}, {hi:.2f}]{sep}")
+        lines.append(f"  {r['a']}  vs  {r['b']}:  " + ";  ".join(parts))
+    return lines
 
 
 def _plot(out: Path, settings: list[dict], target: float, level: float) -> list[Path]:
