@@ -90,7 +90,13 @@ def run(args) -> int:
         from lapjax.report import sweep_report
 
         _apply_precision(opts.matmul_precision)
-        return sweep_report.run(opts)
+        final = None
+        if opts.criterion == "default":
+            from lapjax.runs.sweep import evaluate_on_default
+
+            sweep_report.load_results(opts.dir)  # a bad DIR: one line before loading runs
+            final = evaluate_on_default(opts.dir)
+        return sweep_report.run(opts, final)
     from pathlib import Path
 
     from lapjax.runs import devices, driver, tracking

@@ -252,7 +252,7 @@ def _rank_key(s: dict):
 
 
 def report(sweep_dir, target: float = 0.95, *, plot: bool = True, n_resamples: int = 9999,
-           level: float = 0.95, seed: int = 0) -> dict:
+           level: float = 0.95, seed: int = 0, final_success: dict | None = None) -> dict:
     """Summarise the sweep in ``sweep_dir`` (see the module docstring) and write
     ``DIR/report/summary.csv`` (and, with ``plot``, the three figures).
 
@@ -269,6 +269,11 @@ def report(sweep_dir, target: float = 0.95, *, plot: bool = True, n_resamples: i
     if not 0.0 < float(level) < 1.0:
         raise InputError(f"level: got {level!r}, allowed 0 < level < 1")
     keys, values, runs = load_results(sweep_dir)
+    if final_success is not None:  # re-evaluated on one criterion (lapjax.runs.sweep.evaluate_on_default)
+        for r in runs:
+            if (r["group"], r["run"]) in final_success and r["complete"]:
+                r["success_rate"] = r["success_rate"].copy()
+                r["success_rate"][-1] = final_success[(r["group"], r["run"])]
     varying = [c for c in keys if len(values[c]) > 1]
     fixed = {c: _value(values[c][0]) for c in keys if len(values[c]) == 1}
     groups: dict[tuple, list[dict]] = {}
@@ -287,6 +292,7 @@ def report(sweep_dir, target: float = 0.95, *, plot: bool = True, n_resamples: i
         shown = {c: _value(named[c]) for c in varying}
         grps = sorted({r["group"] for r in members}, key=_natural)
         s = {"label": label, "setting": shown, "group": ",".join(grps),
+             "criterion": _criterion(named),
              "runs": [_value(r["run"]) for r in members], "order": order,
              "incomplete_runs": [r["run"] for r in members if not r["complete"]],
              **_setting_stats(members, float(target), int(n_resamples), float(level), int(seed))}
@@ -316,7 +322,25 @@ def report(sweep_dir, target: float = 0.95, *, plot: bool = True, n_resamples: i
     return {"sweep_dir": str(sweep_dir), "target": float(target), "level": float(level),
             "n_resamples": int(n_resamples), "bootstrap_seed": int(seed),
             "settings": settings, "varying": varying, "fixed": fixed,
-            "probability_of_improvement": poi, "runs": len(runs), "files": files}
+            "probability_of_improvement": poi, "runs": len(runs), "files": files,
+            "criterion": "own" if final_success is None else "default",
+            "criteria_differ": len({s["criterion"]["label"] for s in settings}) > 1}
+
+
+def _criterion(named: dict) -> dict:
+    """A setting's success test: tolerances, hold steps, joint step and horizon (its own
+    columns, else the defaults), with a label and whether it is the default task."""
+    from lapjax.train import settings as table
+
+    keys = ("env.tol_fixed_point", "env.tol_tip", "env.hold_steps", "env.max_step",
+            "episode_length")
+    v = {k: float(named[k]) if k in named else float(table.value({}, k)) for k in keys}
+    d = {k: float(table.value({}, k)) for k in keys}
+    label = (f"{1e3 * v['env.tol_fixed_point']:g}/{1e3 * v['env.tol_tip']:g} mm, hold "
+             f"{v['env.hold_steps']:g}, {v['env.max_step']:g} rad/step, "
+             f"{v['episode_length']:g} steps")
+    return {**{k.removeprefix("env."): x for k, x in v.items()}, "label": label,
+            "default": v == d}
 
 
 def _improvements(settings: list[dict], n_resamples: int, level: float, seed: int) -> list[dict]:
@@ -390,21 +414,34 @@ def _fmt_steps(x: float) -> str:
 def format_table(res: dict) -> str:
     """The report as a plain-text table (one line per setting, rank order)."""
     pct = round(100 * res["level"])
+    show = res.get("criteria_differ") or any(not s["criterion"]["default"] for s in res["settings"])
     rows = [("rank", "setting", "seeds", f"final success % IQM [{pct}% CI]",
-             f"env steps to {100 * res['target']:g}% IQM [{pct}% CI]", "reached", "ratio to IK min")]
+             f"env steps to {100 * res['target']:g}% IQM [{pct}% CI]", "reached", "ratio to IK min")
+            + (("success criterion",) if show else ())]
     for s in res["settings"]:
         fs, st, ra = s["final_success"], s["steps_to_target"], s["ratio_to_min"]
+        crit = ((s["criterion"]["label"] if res.get("criterion") != "default"
+                 else "default task (re-evaluated)"),) if show else ()
         rows.append((str(s["rank"]), s["label"], str(s["seeds"]),
                      f"{_fmt_pct(fs['iqm'])} [{_fmt_pct(fs['ci'][0])}, {_fmt_pct(fs['ci'][1])}]",
                      ("not reached" if math.isinf(st["iqm"]) else _fmt_steps(st["iqm"]))
                      + f" [{_fmt_steps(st['ci'][0])}, {_fmt_steps(st['ci'][1])}]",
                      f"{st['reached']}/{s['seeds']}",
-                     "-" if math.isnan(ra["median"]) else f"{ra['median']:.2f} ({ra['seeds']})"))
+                     "-" if math.isnan(ra["median"]) else f"{ra['median']:.2f} ({ra['seeds']})")
+                    + crit)
     width = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.ljust(w) if i == 1 else c.rjust(w) for i, (c, w) in enumerate(zip(r, width))).rstrip()
              for r in rows]
     head = [f"{res['runs']} runs, {len(res['settings'])} setting(s); IQM over seeds, stratified-bootstrap "
             f"{pct}% CIs ({res['n_resamples']} resamples); a seed that never reached the target counts as inf"]
+    if res.get("criterion") == "default":
+        head.append("final success re-evaluated from the final checkpoints on the default task "
+                    "(5/5 mm, hold 1, 0.05 rad/step, 600 steps); env steps to target stay on each "
+                    "setting's own criterion")
+    elif res.get("criteria_differ"):
+        head.append("warning: the settings are evaluated on different success criteria (column "
+                    "'success criterion'): their success rates are different tests; "
+                    "--criterion default re-evaluates every run on the default task")
     if res["fixed"]:
         head.append(f"{len(res['fixed'])} setting columns are equal in every run (JSON: 'fixed'); "
                     f"settings differ in: {', '.join(res['varying']) or 'nothing'}")
@@ -534,10 +571,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="success rate whose first reaching is timed (default 0.95)")
     p.add_argument("--json", action="store_true", help="print one JSON object (inf/censored -> null)")
     p.add_argument("--no-plot", action="store_true", help="write summary.csv only, no figures")
+    p.add_argument("--criterion", choices=("own", "default"), default="own",
+                   help="own: each setting's evaluations as trained (default); default: "
+                        "re-evaluate every run's final checkpoint on the default task")
 
 
-def run(args) -> int:
-    res = report(args.dir, target=args.target, plot=not args.no_plot)
+def run(args, final_success: dict | None = None) -> int:
+    """``lapjax sweep report``; ``final_success`` (``--criterion default``, computed by the
+    caller: :func:`lapjax.runs.sweep.evaluate_on_default`) replaces the final evaluations."""
+    res = report(args.dir, target=args.target, plot=not args.no_plot, final_success=final_success)
     if args.json:
         print(jsonout.dumps(res, indent=1))
     else:

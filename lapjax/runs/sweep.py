@@ -466,3 +466,38 @@ def _metric_fields() -> list[str]:
     from lapjax.runs.rundir import METRIC_FIELDS
 
     return list(METRIC_FIELDS)
+
+
+#: the settings that define a run's success test (lapjax sweep report's criterion column)
+CRITERION_KEYS = ("env.tol_fixed_point", "env.tol_tip", "env.hold_steps", "env.max_step",
+                  "episode_length")
+
+
+def evaluate_on_default(sweep_dir) -> dict:
+    """``{(group, run): success rate}``: every finished group's final checkpoint evaluated
+    on the default task (the :data:`CRITERION_KEYS` at their defaults: 5 mm / 5 mm,
+    hold 1, 0.05 rad per step, 600 steps), on each group's own evaluation lesion set, so
+    settings that trained on other success criteria are compared on one test."""
+    import jax
+    import jax.numpy as jnp
+
+    from lapjax.runs.rundir import load_run
+    from lapjax.train.evaluation import eval_keys, summarize_eval
+    from lapjax.train.program import policy_params
+
+    out = {}
+    for gdir in sorted((Path(sweep_dir) / "groups").iterdir()):
+        if not (gdir / "summary.json").is_file():
+            continue  # unfinished: reported from its own evaluations
+        settings, runs, env, prog, hp, state = load_run(gdir)
+        fields = {k[4:]: table.value({}, k) for k in CRITERION_KEYS if k.startswith("env.")}
+        env_p = hp.env.replace(**{f: jnp.full_like(getattr(hp.env, f), v)
+                                  for f, v in fields.items()})
+        keys = eval_keys(settings["lesion_seed"], settings["eval_n"])
+        ev = prog.evaluate(policy_params(state, settings), hp.replace(env=env_p), keys,
+                           int(table.value({}, "episode_length")))
+        ev = jax.device_get(ev)
+        for r in range(len(runs)):
+            one = jax.tree.map(lambda x: x[r], ev)
+            out[(gdir.name, str(r))] = summarize_eval(one)["success_rate"]
+    return out
