@@ -382,8 +382,6 @@ class _Plan(NamedTuple):
 
 
 def _resolve(settings: dict, grid: dict | None, out, mesh) -> _Plan:
-    import sys
-
     from lapjax.train.presets import grid_points
 
     grid = grid or {}
@@ -393,11 +391,6 @@ def _resolve(settings: dict, grid: dict | None, out, mesh) -> _Plan:
     env, cfg, prog = program_for(settings)
     bud = budget(settings)
     writer = jax.process_index() == 0
-    n = cfg.num_envs
-    if bud.env_steps != settings["total_steps"] and writer:
-        print(f"lapjax: total_steps {settings['total_steps']} is not a multiple of num_envs "
-              f"{n}: training {bud.env_steps} env steps ({bud.total_iters} steps of all "
-              f"{n} envs)", file=sys.stderr)
     where = placement(len(runs), mesh)
     return _Plan(settings, out, record, runs, env, prog, _programs(settings, prog, cfg, where),
                  bud, where, run_keys(runs),
@@ -445,10 +438,6 @@ def _check_record(plan: _Plan, resume: bool) -> None:
             raise ckpt.CheckpointError(
                 f"--resume: {out} was trained with different settings "
                 f"(differs in: {', '.join(diff) or 'grid'}); resume without changing them")
-        if ckpt.latest_step(out) is None:
-            raise ckpt.CheckpointError(
-                f"--resume: {out} has no checkpoint: the run stopped before its first chunk "
-                "finished, so nothing was saved; start it again without --resume (same --out)")
         return
     if (out / "checkpoints").exists() and any((out / "checkpoints").iterdir()):
         raise InputError(f"--out: got {str(out)!r}, allowed a new directory or --resume "
@@ -460,8 +449,15 @@ def _check_record(plan: _Plan, resume: bool) -> None:
 def _start(plan: _Plan, resume: bool):
     """(state, hparams on the devices, progress): a fresh init with empty CSVs, or the last
     checkpoint with the CSVs cut back to the rows it had written."""
+    from lapjax.runs import checkpoint as ckpt
+
     hp_host = build_hparams(plan.settings, plan.env, plan.runs)
     if resume:
+        if ckpt.latest_step(plan.out) is None:
+            raise ckpt.CheckpointError(
+                f"--resume: {plan.out} has no checkpoint: the run stopped before its first "
+                "chunk finished, so nothing was saved; start it again without --resume (same "
+                "--out)")
         state, meta = _restore(plan.out, plan.prog, plan.keys_host, hp_host, plan.where)
         if plan.writer:
             truncate_csv(plan.out / "metrics.csv", meta["metric_rows"], METRIC_FIELDS)
@@ -571,6 +567,7 @@ def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progr
                   max_chunks: int | None, plot: bool, stop: dict, mesh=None,
                   on_chunk=None, tracker=None, fail_on_diverge: bool = False) -> dict:
     """:func:`run_training` with DIR locked: resolve once, then one chunk at a time."""
+    import sys
     import time
     from pathlib import Path
 
@@ -579,6 +576,11 @@ def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progr
 
     plan = _resolve(settings, grid, Path(out), mesh)
     _check_record(plan, resume)
+    bud, n = plan.bud, plan.n_env
+    if bud.env_steps != settings["total_steps"] and plan.writer:
+        print(f"lapjax: total_steps {settings['total_steps']} is not a multiple of num_envs "
+              f"{n}: training {bud.env_steps} env steps ({bud.total_iters} steps of all "
+              f"{n} envs)", file=sys.stderr)
     state, hp, prog = _start(plan, resume)
     prog.t_start, saved = time.time(), plan.env_steps_after(prog.first_chunk)
     if tracker is not None and plan.writer:
