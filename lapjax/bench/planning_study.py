@@ -70,21 +70,11 @@ def _reference_derivative(params, lesion, name: str, plan_ref, h: float = 1e-6) 
         e = np.zeros(3)
         e["xyz".index(name[-1])] = h
         return (out(params, les + e) - out(params, les - e)) / (2 * h)
+    # a float64 field value: the reference reads the fields with numpy.asarray(..., float64),
+    # so the step is not rounded to float32
     v = float(getattr(params, name))
-    hi, lo = _Replaced(params, name, v + h), _Replaced(params, name, v - h)
+    hi, lo = (params.replace(**{name: np.float64(v + s)}) for s in (h, -h))
     return (out(hi, les) - out(lo, les)) / (2 * h)
-
-
-class _Replaced:
-    """``params`` with one field replaced by a float64 value (the reference reads the
-    fields with ``numpy.asarray(..., float64)``, so the step is not rounded to float32)."""
-
-    def __init__(self, params, name, value):
-        self._p, self._name, self._value = params, name, value
-        self.__dataclass_fields__ = params.__dataclass_fields__
-
-    def __getattr__(self, k):
-        return np.float64(self._value) if k == self._name else getattr(self._p, k)
 
 
 def _sensitivity_map(params, n_side: int) -> list[dict]:

@@ -169,20 +169,13 @@ def objective(base_xy, params: PlannerParams, lesions, kind: str = "fraction",
 def feasible_fraction(base_xy, params: PlannerParams, lesions, n_azimuth: int = 720):
     """The exact fraction: ``plan(...).feasible`` for every patient with the base at
     ``base_xy``; also returns the per-patient flags."""
-    ok = _feasible(with_base(params, base_xy), lesions, n_azimuth)
+    ok = _plan_feasible(with_base(params, base_xy), lesions, n_azimuth)
     return jnp.mean(ok.astype(jnp.float32)), ok
 
 
-@jax.jit
-def _plan_feasible(params, lesions):
-    return jax.vmap(lambda q, l: plan(q, l).feasible)(params, lesions)
-
-
-def _feasible(params, lesions, n_azimuth):
-    if n_azimuth == 720:
-        return _plan_feasible(params, lesions)
-    return jax.jit(jax.vmap(lambda q, l: plan(q, l, n_azimuth=n_azimuth).feasible))(
-        params, lesions)
+@functools.partial(jax.jit, static_argnums=(2,))
+def _plan_feasible(params, lesions, n_azimuth: int):
+    return jax.vmap(lambda q, l: plan(q, l, n_azimuth=n_azimuth).feasible)(params, lesions)
 
 
 def optimise_base(params: PlannerParams, lesions, start, *, steps: int = 150,
@@ -214,7 +207,7 @@ def optimise_base(params: PlannerParams, lesions, start, *, steps: int = 150,
         vals.append(float(v))
         b = new
     traj.append(np.asarray(b))
-    vals.append(float(jax.jit(lambda x: objective(x, params, lesions, **kw))(b)))
+    vals.append(float(value_grad(b)[0]))
     wall = time.perf_counter() - t0
     best = int(np.argmax(vals))
     return {"base": np.stack(traj), "objective": np.asarray(vals), "best": traj[best],

@@ -144,11 +144,17 @@ def probability_of_improvement(x: Sequence[float], y: Sequence[float]) -> float:
     value is larger, a tie counting one half.  ``inf`` (a censored seed) is larger than
     every finite value and ties with ``inf``; for "fewer env steps is better" pass the
     values negated (``-inf`` then ranks below every finite value)."""
-    a = np.asarray(x, np.float64).ravel()[:, None]
-    b = np.asarray(y, np.float64).ravel()[None, :]
+    a, b = np.asarray(x, np.float64).ravel(), np.asarray(y, np.float64).ravel()
     if a.size == 0 or b.size == 0:
         return math.nan
-    return float(np.mean((a > b) + 0.5 * (a == b)))
+    return float(_poi_along(a, b))
+
+
+def _poi_along(u, v, axis: int = -1):
+    """P(U > V) over all pairs along ``axis`` (ties one half); batched over the rest."""
+    u, v = np.moveaxis(u, axis, -1), np.moveaxis(v, axis, -1)
+    a, b = u[..., :, None], v[..., None, :]
+    return np.mean((a > b) + 0.5 * (a == b), axis=(-2, -1))
 
 
 def probability_of_improvement_ci(x: Sequence[float], y: Sequence[float], *,
@@ -164,16 +170,11 @@ def probability_of_improvement_ci(x: Sequence[float], y: Sequence[float], *,
     if a.size < 2 or b.size < 2:
         return math.nan, math.nan
 
-    def stat(u, v, axis=-1):
-        u, v = np.moveaxis(u, axis, -1), np.moveaxis(v, axis, -1)
-        return np.mean((u[..., :, None] > v[..., None, :]) + 0.5 * (u[..., :, None] == v[..., None, :]),
-                       axis=(-2, -1))
-
     import warnings
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", sps.DegenerateDataWarning)  # all pairs equal
-        res = sps.bootstrap((a, b), stat, n_resamples=n_resamples, vectorized=True,
+        res = sps.bootstrap((a, b), _poi_along, n_resamples=n_resamples, vectorized=True,
                             paired=False, confidence_level=level, method="percentile",
                             rng=np.random.default_rng(seed))
     return float(res.confidence_interval.low), float(res.confidence_interval.high)

@@ -332,8 +332,7 @@ def _criterion(named: dict) -> dict:
     columns, else the defaults), with a label and whether it is the default task."""
     from lapjax.train import settings as table
 
-    keys = ("env.tol_fixed_point", "env.tol_tip", "env.hold_steps", "env.max_step",
-            "episode_length")
+    keys = table.CRITERION_KEYS
     v = {k: float(named[k]) if k in named else float(table.value({}, k)) for k in keys}
     d = {k: float(table.value({}, k)) for k in keys}
     label = (f"{1e3 * v['env.tol_fixed_point']:g}/{1e3 * v['env.tol_tip']:g} mm, hold "

@@ -463,13 +463,13 @@ def _start(plan: _Plan, resume: bool):
             truncate_csv(plan.out / "metrics.csv", meta["metric_rows"], METRIC_FIELDS)
             truncate_csv(plan.out / "eval.csv", meta["eval_rows"], EVAL_FIELDS)
         prog = _Tally(plan, meta)
-    else:
-        state = plan.programs.init(plan.where.place(plan.keys_host), plan.where.place(hp_host))
-        if plan.writer:
-            for name, header in (("metrics.csv", METRIC_FIELDS), ("eval.csv", EVAL_FIELDS)):
-                (plan.out / name).write_text(",".join(header) + CSV_NEWLINE, newline="")
-        prog = _Tally(plan, None)
-    return state, _hparams(plan, prog), prog
+        return state, _hparams(plan, prog) if prog.diverged else plan.where.place(hp_host), prog
+    hp = plan.where.place(hp_host)
+    state = plan.programs.init(plan.where.place(plan.keys_host), hp)
+    if plan.writer:
+        for name, header in (("metrics.csv", METRIC_FIELDS), ("eval.csv", EVAL_FIELDS)):
+            (plan.out / name).write_text(",".join(header) + CSV_NEWLINE, newline="")
+    return state, hp, _Tally(plan, None)
 
 
 def _hparams(plan: _Plan, prog: _Tally):

@@ -468,14 +468,9 @@ def _metric_fields() -> list[str]:
     return list(METRIC_FIELDS)
 
 
-#: the settings that define a run's success test (lapjax sweep report's criterion column)
-CRITERION_KEYS = ("env.tol_fixed_point", "env.tol_tip", "env.hold_steps", "env.max_step",
-                  "episode_length")
-
-
 def evaluate_on_default(sweep_dir) -> dict:
     """``{(group, run): success rate}``: every finished group's final checkpoint evaluated
-    on the default task (the :data:`CRITERION_KEYS` at their defaults: 5 mm / 5 mm,
+    on the default task (``settings.CRITERION_KEYS`` at their defaults: 5 mm / 5 mm,
     hold 1, 0.05 rad per step, 600 steps), on each group's own evaluation lesion set, so
     settings that trained on other success criteria are compared on one test."""
     import jax
@@ -490,7 +485,7 @@ def evaluate_on_default(sweep_dir) -> dict:
         if not (gdir / "summary.json").is_file():
             continue  # unfinished: reported from its own evaluations
         settings, runs, env, prog, hp, state = load_run(gdir)
-        fields = {k[4:]: table.value({}, k) for k in CRITERION_KEYS if k.startswith("env.")}
+        fields = {k[4:]: table.value({}, k) for k in table.CRITERION_KEYS if k.startswith("env.")}
         env_p = hp.env.replace(**{f: jnp.full_like(getattr(hp.env, f), v)
                                   for f, v in fields.items()})
         keys = eval_keys(settings["lesion_seed"], settings["eval_n"])

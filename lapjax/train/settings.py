@@ -217,6 +217,9 @@ STATIC = frozenset(k.name for k in KEYS if k.kind == "static")
 NUMERIC = frozenset(k.name for k in KEYS if k.kind == "numeric")
 ENV_KEYS = frozenset(k.name for k in KEYS if k.kind == "env")
 OPTIONAL_DEFAULTS = {k.name: k.default for k in KEYS if k.optional}
+#: the keys that define a run's success test (lapjax sweep report's criterion column)
+CRITERION_KEYS = ("env.tol_fixed_point", "env.tol_tip", "env.hold_steps", "env.max_step",
+                  "episode_length")
 
 
 def keys_to(dest: str) -> tuple[str, ...]:
