@@ -11,13 +11,19 @@ JAX's ``jax_default_matmul_precision`` before any computation; GPUs run float32 
 in TF32 unless it is ``highest`` (full float32, reproducible on one card).  Unset, JAX's
 own ``JAX_DEFAULT_MATMUL_PRECISION`` environment variable (or JAX's default) holds.
 ``lapjax info``, every run's ``summary.json`` and every benchmark's JSON record it.
+
+Compiled programs persist in JAX's compilation cache (:func:`enable_compilation_cache`,
+``~/.cache/lapjax/xla`` or ``LAPJAX_COMPILATION_CACHE``; ``0`` turns it off), so a run
+that repeats an earlier one's program shapes skips most of its compile.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+from pathlib import Path
 
 from lapjax.errors import InputError, LostProcess
 
@@ -64,6 +70,44 @@ def apply_matmul_precision(value: str | None) -> None:
     jax.config.update("jax_default_matmul_precision", value)
 
 
+#: where compiled XLA programs persist between runs unless LAPJAX_COMPILATION_CACHE says
+#: otherwise (a directory, or 0/off/false/no for none)
+DEFAULT_CACHE = Path.home() / ".cache" / "lapjax" / "xla"
+
+
+def compilation_cache_dir() -> Path | None:
+    """The persistent compilation cache directory the CLI uses (None: off)."""
+    value = os.environ.get("LAPJAX_COMPILATION_CACHE")
+    if value is None or value.strip() == "":
+        return DEFAULT_CACHE
+    if value.strip().lower() in ("0", "off", "false", "no"):
+        return None
+    return Path(value).expanduser()
+
+
+def enable_compilation_cache(path: Path | None = None) -> Path | None:
+    """Turn on JAX's persistent compilation cache at ``path`` (default
+    :func:`compilation_cache_dir`): a program compiled by an earlier run, with the same
+    shapes, flags and jax version, is read back instead of compiled again.  A directory
+    that cannot be created turns the cache off with one line on stderr.  Results do not
+    depend on it: a cached executable is the one XLA would have built."""
+    path = compilation_cache_dir() if path is None else path
+    if path is None:
+        return None
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        print(f"lapjax: compilation cache off ({path}: {e.strerror})", file=sys.stderr)
+        return None
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    # every program of a run takes a second or more to compile on a CPU; cache them all
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return path
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse that exits 2 with one line (argparse's own convention) on bad flags."""
 
@@ -94,6 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         apply_matmul_precision(getattr(args, "matmul_precision", None))
+        enable_compilation_cache()
         return int(modules[args.command].run(args) or 0)
     except LostProcess as e:  # before ValueError: JAX's runtime errors may be one
         print(f"lapjax {args.command}: error: {e}", file=sys.stderr, flush=True)

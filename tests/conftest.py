@@ -1,9 +1,18 @@
 import os
+import tempfile
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+# one compilation cache for the whole suite (its subprocesses and both xdist workers), not
+# the user's ~/.cache: the many CLI runs of the same tiny programs compile each once
+os.environ.setdefault("LAPJAX_COMPILATION_CACHE",
+                      os.path.join(tempfile.gettempdir(), f"lapjax-test-xla-{os.getuid()}"))
 
 from hypothesis import settings  # noqa: E402
+
+from lapjax.cli import enable_compilation_cache  # noqa: E402
+
+enable_compilation_cache()  # the tests that train in-process share it too
 
 settings.register_profile("ci", max_examples=25, deadline=None, derandomize=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))

@@ -160,3 +160,117 @@ def test_one_step_ablation_equals_a_setting_recorded_before_n_step_existed():
     assert "n_step" not in one
     assert three["n_step"] == 3
     assert {k: v for k, v in three.items() if k != "n_step"} == one
+
+
+# ------------------------------------------------------- seeds, reuse and names (in-process)
+
+
+def _args(out, **kw):
+    import argparse
+
+    p = argparse.ArgumentParser()
+    se.add_arguments(p)
+    argv = ["--out", str(out), "--no-plot", "--smoke"]
+    for k, v in kw.items():
+        argv += [f"--{k.replace('_', '-')}", str(v)]
+    return p.parse_args(argv)
+
+
+POINT = {"env_steps": 1000, "updates": 10, "wall_s": 1.0, "success_rate": 0.5,
+         "median_steps_to_target": 50.0, "p90_steps_to_target": 60.0,
+         "median_ratio_to_min": 1.1, "p90_ratio_to_min": 1.3, "mean_total_reward": -5.0}
+
+
+def _stub(calls: list, seeds_of):
+    """A stand-in for run_lapjax / run_peer that records its call and returns a result
+    with one evaluation point per seed asked for (the decision logic under test does not
+    depend on the training)."""
+
+    def run(method, *a, seeds, seed_offset, **kw):
+        calls.append((method, seed_offset, seeds))
+        curves = {sd: [dict(POINT)] for sd in seeds_of(seed_offset, seeds)}
+        settings = None
+        if a:  # run_lapjax(method, settings, ...): the settings its file records
+            settings = json.loads(json.dumps(se._jsonable(se.run_settings(
+                a[0], seeds=seeds, seed_offset=seed_offset, eval_every=kw["eval_every"],
+                eval_n=kw["eval_n"], lesion_seed=kw["lesion_seed"]))))
+        return {"method": method, "params": 1, "compile_s": 0.0, "curves": curves,
+                "episodes": [[method, sd, 1, 60, -1.0, 60, 0] for sd in curves],
+                "settings": settings}
+
+    return run
+
+
+def test_seed_offset_trains_the_seeds_asked_for(tmp_path, monkeypatch):
+    from lapjax.train import program
+
+    s = se.run_settings(se.method_settings("efficient", budget=2000, smoke=True), seeds=3,
+                        eval_every=1000, eval_n=16, lesion_seed=1, seed_offset=100)
+    runs = program.run_table(s, [{}])
+    assert [r["seed"] for r in runs] == [100, 101, 102]
+    import jax
+
+    want = jax.numpy.stack([jax.random.PRNGKey(sd) for sd in (100, 101, 102)])
+    assert (program.run_keys(runs) == want).all()
+    # the command passes the offset to both kinds of method, and the peers' seeds follow it
+    calls: list = []
+    from lapjax.bench import peers
+
+    seen = []
+    monkeypatch.setattr(se, "run_lapjax", _stub(calls, lambda o, n: range(o, o + n)))
+    monkeypatch.setattr(peers, "train_peer", lambda m, *, seed, **kw: seen.append(seed) or {
+        "curve": [{**POINT, "elapsed_s": 1.0}],
+        "compile_s": 0.0, "hparams": {}, "wall_s": 1.0, "params_count_total": 1})
+    assert se.run(_args(tmp_path, methods="efficient,sac", seeds=2, seed_offset=100,
+                        lesion_seed=1)) == 0
+    assert calls == [("efficient", 100, 2)]
+    assert seen == [100, 101]
+    rep = json.loads((tmp_path / "results.json").read_text())
+    assert rep["protocol"]["seed_offset"] == 100 and rep["protocol"]["lesion_seed"] == 1
+
+
+def test_a_reused_peer_with_other_settings_is_rerun(tmp_path, monkeypatch, capsys):
+    calls: list = []
+
+    def peer(method, **kw):
+        calls.append(method)
+        res = _stub([], lambda o, n: range(o, o + n))(method, **kw)
+        res["settings"] = se.peer_settings(method, total_steps=kw["total_steps"],
+                                           eval_every=kw["eval_every"], smoke=kw["smoke"])
+        return res
+
+    monkeypatch.setattr(se, "run_peer", peer)
+    args = lambda: _args(tmp_path, methods="sac", seeds=2)  # noqa: E731
+    assert se.run(args()) == 0 and calls == ["sac"]
+    assert se.run(args()) == 0 and calls == ["sac"], "same settings: reused"
+    f = tmp_path / "sac.json"
+    stale = json.loads(f.read_text())
+    stale["settings"]["learning_rate"] = 123.0
+    f.write_text(json.dumps(stale))
+    assert se.run(args()) == 0 and calls == ["sac", "sac"], "other settings: run again"
+    assert "sac: " in capsys.readouterr().err
+    assert json.loads(f.read_text())["settings"] == se.peer_settings(
+        "sac", total_steps=2000, eval_every=1000, smoke=True)
+
+
+def test_a_reused_result_carries_its_current_name_in_every_file(tmp_path, monkeypatch):
+    """A result file of a method under an old name (e.g. ``efficient-utd-1`` for today's
+    ``efficient-1-step-utd-1``) is reused under the new one: results.json, curves.csv and
+    episodes.csv name only the current method."""
+    import csv
+
+    calls: list = []
+    monkeypatch.setattr(se, "run_lapjax", _stub(calls, lambda o, n: range(o, o + n)))
+    assert se.run(_args(tmp_path, methods="efficient", seeds=2)) == 0
+    f = tmp_path / "efficient.json"
+    old = json.loads(f.read_text())
+    old["method"] = "efficient-old-name"
+    old["episodes"] = [["efficient-old-name"] + row[1:] for row in old["episodes"]]
+    f.write_text(json.dumps(old))
+    assert se.run(_args(tmp_path, methods="efficient", seeds=2)) == 0
+    assert len(calls) == 1, "reused, not run again"
+    rep = json.loads((tmp_path / "results.json").read_text())
+    assert [m["method"] for m in rep["methods"]] == ["efficient"]
+    for name in ("curves.csv", "episodes.csv"):
+        rows = list(csv.DictReader(open(tmp_path / name)))
+        assert rows and {r["method"] for r in rows} == {"efficient"}, name

@@ -110,6 +110,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--eval-every", type=int, default=10_000, help="env steps between evaluations")
     p.add_argument("--eval-n", type=int, default=1000, help="evaluation lesions (default 1000)")
     p.add_argument("--lesion-seed", type=int, default=0, help="seed of the evaluation lesion set")
+    p.add_argument("--seed-offset", type=int, default=0,
+                   help="first training seed: seeds OFFSET .. OFFSET + SEEDS - 1 (default 0; "
+                        "held-out reporting: 100 with --lesion-seed 1)")
     p.add_argument("--budget", type=int, default=24_000,
                    help="env steps per seed of the paper methods (paper: 2000 x 600 = 1.2M)")
     p.add_argument("--budget-of", action="append", default=[], metavar="METHOD=STEPS",
@@ -148,16 +151,18 @@ def method_settings(method: str, *, budget: int, smoke: bool) -> dict:
 
 
 def run_settings(settings: dict, *, seeds: int, eval_every: int, eval_n: int,
-                 lesion_seed: int) -> dict:
+                 lesion_seed: int, seed_offset: int = 0) -> dict:
     """The setting a lapjax method is trained with: the method's, with the protocol's
-    seeds, evaluation set and chunk length (one chunk per evaluation)."""
+    seeds (``seed_offset .. seed_offset + seeds - 1``), evaluation set and chunk length
+    (one chunk per evaluation)."""
     return settings_table.canonical(presets.apply_overrides(settings, {
-        "seeds": seeds, "chunk_steps": max(settings["num_envs"], eval_every),
+        "seeds": seeds, "seed_offset": seed_offset,
+        "chunk_steps": max(settings["num_envs"], eval_every),
         "eval_n": eval_n, "lesion_seed": lesion_seed}))
 
 
 def run_lapjax(method: str, settings: dict, *, seeds: int, eval_every: int, eval_n: int,
-               lesion_seed: int, log=None) -> dict:
+               lesion_seed: int, seed_offset: int = 0, log=None) -> dict:
     """Train ``seeds`` vmapped seeds of a setting, evaluating every ``eval_every`` steps.
 
     The chunk length is the evaluation interval rounded to whole vector steps (the last
@@ -174,7 +179,7 @@ def run_lapjax(method: str, settings: dict, *, seeds: int, eval_every: int, eval
 
     n_env = settings["num_envs"]
     s = run_settings(settings, seeds=seeds, eval_every=eval_every, eval_n=eval_n,
-                     lesion_seed=lesion_seed)
+                     lesion_seed=lesion_seed, seed_offset=seed_offset)
     env, cfg, prog = program.program_for(s)
     runs = program.run_table(s, [{}])
     hp = program.build_hparams(s, env, runs)
@@ -236,16 +241,39 @@ PEER_SMOKE = {"sac": {"hidden": (32, 32), "num_envs": 4, "batch_size": 32},
                       "batch_size": 8, "num_minibatches": 2}}
 
 
+def peer_settings(method: str, *, total_steps: int, eval_every: int, smoke: bool) -> dict:
+    """The settings a peer method runs with now, as its result file records them: brax's
+    keywords (:func:`lapjax.bench.peers.train_peer`'s ``hparams``), the budget, the
+    descriptor and the reward; a stored result is reused only if they are equal."""
+    from lapjax.bench import peers
+
+    hp, hidden = peers._peer_hparams(method, PEER_SMOKE[method] if smoke else None, None,
+                                     total_steps)
+    brax_kw = {k: (list(v) if isinstance(v, tuple) else v) for k, v in hp.items()}
+    brax_kw.update(hidden=list(hidden), num_evals=max(1, -(-total_steps // eval_every)) + 1,
+                   episode_length=600)
+    plain = {k: v for k, v in brax_kw.items()
+             if isinstance(v, (int, float, str, bool, tuple, list))}
+    return json.loads(json.dumps(_jsonable({"total_steps": total_steps, **plain,
+                                            "descriptor": PEER_TASK["descriptor"],
+                                            "reward": PEER_TASK["reward"]})))
+
+
+#: the task the peers learn (train_peer's defaults): lapjax's descriptor, the paper's reward
+PEER_TASK = {"descriptor": "fine", "reward": "paper"}
+
+
 def run_peer(method: str, *, seeds: int, eval_every: int, eval_n: int, lesion_seed: int,
-             total_steps: int, smoke: bool, log=None) -> dict:
-    """brax's trainer, one seed after another (:func:`lapjax.bench.peers.train_peer`)."""
+             total_steps: int, smoke: bool, seed_offset: int = 0, log=None) -> dict:
+    """brax's trainer, one seed after another (:func:`lapjax.bench.peers.train_peer`),
+    seeds ``seed_offset .. seed_offset + seeds - 1``."""
     from lapjax.bench import peers
 
     curves, params, compile_s, hparams = {}, None, [], {}
-    for seed in range(seeds):
+    for seed in range(seed_offset, seed_offset + seeds):
         res = peers.train_peer(method, seed=seed, total_steps=total_steps, eval_every=eval_every,
                                lesion_seed=lesion_seed, eval_n=eval_n,
-                               hparams=PEER_SMOKE[method] if smoke else None)
+                               hparams=PEER_SMOKE[method] if smoke else None, **PEER_TASK)
         # time of an evaluation point = seconds since the call started minus all of the
         # call's compilation (brax compiles during its first epoch, before any point
         # past step 0), so it is run time like the lapjax methods' wall_s
@@ -260,7 +288,8 @@ def run_peer(method: str, *, seeds: int, eval_every: int, eval_n: int, lesion_se
                 f"{res['curve'][-1]['success_rate']:.3f} ({res.get('wall_s', math.nan):.0f} s)")
     plain = {k: v for k, v in hparams.items()
              if isinstance(v, (int, float, str, bool, tuple, list))}
-    return {"method": method, "settings": _jsonable({"total_steps": total_steps, **plain}),
+    return {"method": method,
+            "settings": _jsonable({"total_steps": total_steps, **plain, **PEER_TASK}),
             "params": params, "compile_s": sum(compile_s) / max(len(compile_s), 1),
             "curves": curves, "episodes": [],
             "wall_note": "brax runs seeds one after another: wall_s is per seed"}
@@ -426,8 +455,11 @@ def plot(out: Path, results: list[dict]) -> None:
 
 
 def _protocol(args, method: str, budget: int) -> dict:
-    return {"seeds": args.seeds, "eval_every": args.eval_every, "eval_n": args.eval_n,
-            "lesion_seed": args.lesion_seed, "budget": budget, "smoke": bool(args.smoke)}
+    proto = {"seeds": args.seeds, "eval_every": args.eval_every, "eval_n": args.eval_n,
+             "lesion_seed": args.lesion_seed, "budget": budget, "smoke": bool(args.smoke)}
+    if args.seed_offset:  # absent at 0, as in the files written before the flag existed
+        proto["seed_offset"] = args.seed_offset
+    return proto
 
 
 def _parse(args) -> tuple[list[str], dict]:
@@ -442,6 +474,9 @@ def _parse(args) -> tuple[list[str], dict]:
             raise InputError(f"--{name.replace('_', '-')}: got {v}, allowed >= 1")
     if args.lesion_seed < 0:
         raise InputError(f"--lesion-seed: got {args.lesion_seed}, allowed >= 0")
+    if not 0 <= args.seed_offset <= settings_table.SEED_MAX - args.seeds + 1:
+        raise InputError(f"--seed-offset: got {args.seed_offset}, allowed 0.."
+                         f"{settings_table.SEED_MAX - args.seeds + 1} with --seeds {args.seeds}")
     budgets = {}
     for item in args.budget_of:
         m, _, v = item.partition("=")
@@ -477,23 +512,26 @@ def run(args) -> int:
             budget = budgets.get(m, 2000 if args.smoke else s["total_steps"])
         proto = _protocol(args, m, budget)
         path = out / (m.replace("/", "_") + ".json")
-        wanted = None  # the settings file a lapjax method's run writes (JSON round trip)
-        if m not in PEER_METHODS:
+        # the settings file the method's run writes (JSON round trip)
+        if m in PEER_METHODS:
+            wanted = peer_settings(m, total_steps=budget, eval_every=args.eval_every,
+                                   smoke=args.smoke)
+        else:
             s = presets.apply_overrides(s, {"total_steps": budget})
             wanted = json.loads(json.dumps(_jsonable(run_settings(
                 s, seeds=args.seeds, eval_every=args.eval_every, eval_n=args.eval_n,
-                lesion_seed=args.lesion_seed))))
+                lesion_seed=args.lesion_seed, seed_offset=args.seed_offset))))
         if path.exists():
             old = json.loads(path.read_text())
-            # a lapjax method is reused only if it ran the settings the method has now (a
-            # preset edited since would otherwise report the old one's numbers under its name)
-            same_settings = m in PEER_METHODS or old.get("settings") == wanted
-            if old.get("protocol") == proto and same_settings:
+            # reused only if it ran the settings the method has now (a preset or peer
+            # default edited since would otherwise report the old numbers under its name)
+            if old.get("protocol") == proto and old.get("settings") == wanted:
                 log(f"{m}: finished earlier with the same protocol and settings, reusing {path}")
                 # strict JSON stored an undefined statistic (NaN) as null
                 old["curves"] = {int(k): [{f: math.nan if x is None else x for f, x in p.items()}
                                           for p in v] for k, v in old["curves"].items()}
                 old["method"] = m  # its settings are this method's, whatever it was called then
+                old["episodes"] = [[m] + row[1:] for row in old.get("episodes", [])]
                 results.append(old)
                 continue
             log(f"{m}: {path} is from another protocol or other settings; running it again")
@@ -501,10 +539,11 @@ def run(args) -> int:
         if m in PEER_METHODS:
             res = run_peer(m, seeds=args.seeds, eval_every=args.eval_every, eval_n=args.eval_n,
                            lesion_seed=args.lesion_seed, total_steps=budget, smoke=args.smoke,
-                           log=log)
+                           seed_offset=args.seed_offset, log=log)
         else:
             res = run_lapjax(m, s, seeds=args.seeds, eval_every=args.eval_every,
-                             eval_n=args.eval_n, lesion_seed=args.lesion_seed, log=log)
+                             eval_n=args.eval_n, lesion_seed=args.lesion_seed,
+                             seed_offset=args.seed_offset, log=log)
         res["protocol"] = proto
         tmp = path.with_suffix(".tmp")
         tmp.write_text(jsonout.dumps(res))
@@ -515,7 +554,8 @@ def run(args) -> int:
     from lapjax.runs.devices import device_record
 
     report = {"device": device_record(),
-              "protocol": {"seeds": args.seeds, "eval_every": args.eval_every,
+              "protocol": {"seeds": args.seeds, "seed_offset": args.seed_offset,
+                           "eval_every": args.eval_every,
                            "eval_n": args.eval_n, "lesion_seed": args.lesion_seed,
                            "task": "5 mm / 0.05 rad per step / 600 steps, random lesions",
                            "smoke": bool(args.smoke)},

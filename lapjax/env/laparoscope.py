@@ -47,6 +47,8 @@ constructor arguments; everything tunable is an :class:`EnvParams` pytree leaf, 
 
 from __future__ import annotations
 
+import functools
+
 import copy
 import math
 
@@ -146,11 +148,44 @@ def task_from_points(links, base, incision3, lesion3, planner_feasible=True) -> 
     )
 
 
+@functools.partial(jax.jit, static_argnames=("n_azimuth", "curve"))
 def _task_for_lesion(params: EnvParams, lesion, n_azimuth: int, curve: str) -> Task:
+    """The task of one lesion: plan it, then the mechanism's goal.  Jitted so that its
+    trace is made once per shape and reused: a program traces it several times (reset,
+    task pool, evaluation; and again each time vmap batches a while_loop around it), and
+    the planner's trace is most of a training program's trace time."""
     pp = params.planner
     res = plan(pp, lesion, n_azimuth=n_azimuth, curve=curve)
     links = jnp.stack([pp.a2, pp.a3, pp.a4])
     return task_from_points(links, res.base[:2], res.incision, res.lesion, res.feasible)
+
+
+@functools.partial(jax.jit, static_argnames=("n_azimuth", "curve", "max_tries"))
+def _sample_task(params: EnvParams, rng, n_azimuth: int, curve: str, max_tries: int) -> Task:
+    """Draw a lesion and plan it, redrawing infeasible draws (at most ``max_tries``).
+    Jitted, like :func:`_task_for_lesion`, so that a program tracing and batching it
+    at several places (reset, task pool, evaluation) does so once."""
+
+    def draw(key):
+        return jax.random.uniform(key, (3,), jnp.float32, params.lesion_low, params.lesion_high)
+
+    def task_of(lesion):
+        return _task_for_lesion(params, lesion, n_azimuth, curve)
+
+    def cond(c):
+        i, _, task = c
+        return (~task.feasible) & (i < max_tries)
+
+    def body(c):
+        i, key, _ = c
+        key, sub = jax.random.split(key)
+        return i + 1, key, task_of(draw(sub))
+
+    # the planner is traced once (in the body); the carry starts as an all-zero,
+    # infeasible placeholder, so the loop always runs at least one draw
+    shapes = jax.eval_shape(task_of, params.lesion_low)
+    init = (jnp.int32(0), rng, jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes))
+    return jax.lax.while_loop(cond, body, init)[2]
 
 
 class LaparoscopeEnv(Env):
@@ -216,27 +251,7 @@ class LaparoscopeEnv(Env):
     # ------------------------------------------------------------------ pure core
     def sample_task(self, params: EnvParams, rng: jax.Array) -> Task:
         """Draw a lesion and plan it, redrawing infeasible draws inside jit."""
-
-        def draw(key):
-            return jax.random.uniform(key, (3,), jnp.float32, params.lesion_low, params.lesion_high)
-
-        def task_of(lesion):
-            return _task_for_lesion(params, lesion, self.n_azimuth, self.curve)
-
-        def cond(c):
-            i, _, task = c
-            return (~task.feasible) & (i < self.max_lesion_tries)
-
-        def body(c):
-            i, key, _ = c
-            key, sub = jax.random.split(key)
-            return i + 1, key, task_of(draw(sub))
-
-        # the planner is traced once (in the body); the carry starts as an all-zero,
-        # infeasible placeholder, so the loop always runs at least one draw
-        shapes = jax.eval_shape(task_of, params.lesion_low)
-        init = (jnp.int32(0), rng, jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes))
-        return jax.lax.while_loop(cond, body, init)[2]
+        return _sample_task(params, rng, self.n_azimuth, self.curve, self.max_lesion_tries)
 
     def observe(self, params: EnvParams, mech: MechState) -> jax.Array:
         """The descriptor's observation of a mechanism state."""
