@@ -108,6 +108,15 @@ def enable_compilation_cache(path: Path | None = None) -> Path | None:
     return path
 
 
+# A compilation-cache hit makes XLA's C++ runtime log one warning line per run ("Assume
+# version compatibility. PjRt-IFRT does not track XLA executable versions."), harmless and
+# alarming.  That log level is read once, when jaxlib loads, so it is set here, before any
+# command imports JAX, and only where the user has not chosen one (TF_CPP_MIN_LOG_LEVEL=0
+# shows XLA's C++ warnings again).
+if "TF_CPP_MIN_LOG_LEVEL" not in os.environ and compilation_cache_dir() is not None:
+    os.environ["TF_CPP_MIN_LOG_LEVEL"] = "2"
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse that exits 2 with one line (argparse's own convention) on bad flags."""
 

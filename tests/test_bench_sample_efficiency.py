@@ -274,3 +274,81 @@ def test_a_reused_result_carries_its_current_name_in_every_file(tmp_path, monkey
     for name in ("curves.csv", "episodes.csv"):
         rows = list(csv.DictReader(open(tmp_path / name)))
         assert rows and {r["method"] for r in rows} == {"efficient"}, name
+
+
+# ------------------------------------------------------------ Stable-Baselines3 (optional)
+
+
+def test_sb3_is_refused_with_the_install_hint_when_its_extra_is_absent(tmp_path, monkeypatch,
+                                                                        capsys):
+    from lapjax.cli import main
+
+    monkeypatch.setitem(sys.modules, "stable_baselines3", None)  # import -> ImportError
+    code = main(["bench", "sample-efficiency", "--methods", "efficient,sb3-td3-her", "--smoke",
+                 "--out", str(tmp_path)])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "sb3-td3-her" in err[0] and "pip install 'lapjax[peers]'" in err[0]
+    assert not list(tmp_path.iterdir()), "refused before anything ran"
+
+
+def test_the_default_methods_leave_sb3_out_without_its_extra(monkeypatch, capsys, tmp_path):
+    monkeypatch.setitem(sys.modules, "stable_baselines3", None)
+    args = _args(tmp_path)
+    methods, _ = se._parse(args)
+    assert methods == [m for m in se.ALL_METHODS if m != "sb3-td3-her"]
+    assert "sb3-td3-her left out: pip install 'lapjax[peers]'" in capsys.readouterr().err
+
+
+def test_the_benchmark_and_its_sb3_peer_import_without_torch():
+    code = ("import sys; import lapjax.bench.sample_efficiency, lapjax.bench.sb3_peer, "
+            "lapjax.bench.peers; from lapjax.bench import sb3_peer; "
+            "sb3_peer.settings_of(); assert 'torch' not in sys.modules, 'torch imported'")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+
+
+def test_sb3_settings_refuse_unknown_keys():
+    from lapjax.bench import sb3_peer
+    from lapjax.errors import InputError
+
+    assert sb3_peer.settings_of({"batch_size": 64})["batch_size"] == 64
+    with pytest.raises(InputError, match="unknown nope"):
+        sb3_peer.settings_of({"nope": 1})
+
+
+def test_sb3_evaluation_loop_plays_like_lapjax_evaluation():
+    """evaluate_sb3 (host loop, a policy object with SB3's ``predict``) against
+    lapjax.train.evaluation.evaluate_policy (jitted while_loop) for the same deterministic
+    policy on the goal env's features: the same successes, steps and returns."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from lapjax.bench import sb3_peer
+    from lapjax.env.gym_adapter import _core
+    from lapjax.train.evaluation import eval_keys, evaluate_policy
+
+    _, base, params = sb3_peer._goal_env(sb3_peer.settings_of())
+    features = _core(base, {}).goal()[0]
+    w = np.asarray(jax.random.normal(jax.random.PRNGKey(3), (23, 3)), np.float32) * 2.0
+
+    class Policy:  # SB3's predict(obs, deterministic) -> (actions, state)
+        def predict(self, obs, deterministic):
+            assert deterministic
+            x = np.concatenate([obs["observation"], obs["achieved_goal"], obs["desired_goal"]], -1)
+            return np.tanh(x @ w), None
+
+    def act(states):
+        obs, ach, des, _ = jax.vmap(features)(states.pipeline_state)
+        return jnp.tanh(jnp.concatenate([obs, ach, des], -1) @ w)
+
+    keys = eval_keys(0, 16)
+    got = sb3_peer.evaluate_sb3(Policy(), base, params, keys, episode_length=120)
+    want = jax.jit(lambda k: evaluate_policy(base, params, act, k, 120))(keys)
+    np.testing.assert_array_equal(got.success, np.asarray(want.success))
+    np.testing.assert_array_equal(got.steps, np.asarray(want.steps))
+    np.testing.assert_allclose(got.total_reward, np.asarray(want.total_reward), rtol=1e-4,
+                               atol=1e-4)
+    np.testing.assert_array_equal(got.min_steps, np.asarray(want.min_steps))
+    assert got.success.any() or got.steps.max() == 120

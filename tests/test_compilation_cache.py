@@ -28,7 +28,8 @@ def test_a_directory_that_cannot_be_made_turns_the_cache_off(tmp_path, capsys):
 
 
 def _plan(cache) -> subprocess.CompletedProcess:
-    env = {**os.environ, "LAPJAX_COMPILATION_CACHE": str(cache)}
+    env = {k: v for k, v in os.environ.items() if k != "TF_CPP_MIN_LOG_LEVEL"}
+    env["LAPJAX_COMPILATION_CACHE"] = str(cache)
     return subprocess.run([sys.executable, "-m", "lapjax", "plan", "--preset", "paper", "--json"],
                           capture_output=True, text=True, timeout=300, env=env)
 
@@ -42,6 +43,7 @@ def test_a_second_run_reads_the_cache_and_gives_the_same_result(tmp_path):
     second = _plan(cache)
     assert second.returncode == 0, second.stderr
     assert json.loads(second.stdout) == json.loads(first.stdout)
+    assert "version compatibility" not in second.stderr, "XLA's cache-hit warning is quiet"
     assert sorted(p.name for p in cache.iterdir()) == entries, "nothing new was compiled"
     off = _plan("0")
     assert off.returncode == 0, off.stderr

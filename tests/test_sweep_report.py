@@ -332,7 +332,8 @@ def test_seed_offsets_merge_into_one_setting_and_per_eval_columns_are_not_settin
     assert res["settings"][0]["final_success"]["iqm"] == pytest.approx((0.9 + 0.96 + 0.97) / 3)
 
 
-@pytest.mark.parametrize("name", ["lr_grid", "reward_shaping", "paper_descriptors"])
+@pytest.mark.parametrize("name", ["lr_grid", "reward_shaping", "paper_descriptors", "reward_her",
+                                  "task_precision"])
 def test_shipped_sweep_files_load_and_their_headers_say_the_run_count(name):
     import re
     from pathlib import Path
@@ -353,6 +354,19 @@ def test_shipped_sweep_files_load_and_their_headers_say_the_run_count(name):
         assert spec.preset == "paper" and spec.seeds == 10
         assert spec.static["descriptor"] == ["joints", "paper20"]
         assert "2000 episodes x 600 steps = 1,200,000 env steps" in text
+    if name == "reward_her":  # every reward, with and without relabelling, cost on/off
+        from lapjax.train import presets
+
+        assert sorted(spec.static["reward"]) == rewards.names()
+        assert spec.static["replay"] == ["her", "ring"] and spec.seeds >= 10
+        assert spec.grid["env.action_cost"] == [0.0, 0.05]
+        gamma = spec.fixed.get("gamma", presets.preset(spec.preset)["gamma"])
+        assert spec.fixed["env.shaping_gamma"] == gamma  # keeps the optimal policy
+    if name == "task_precision":
+        assert spec.grid["env.tol_fixed_point"] == spec.grid["env.tol_tip"] == [0.005, 0.002,
+                                                                                  0.001]
+        assert spec.grid["env.max_step"] == [0.05, 0.02] and spec.seeds >= 5
+        assert "--criterion default" in text
 
 
 def test_through_the_cli_json_is_all_of_stdout_and_bad_input_exits_2(tmp_path, capsys):

@@ -38,6 +38,9 @@ Methods (``--methods``, comma-separated; default all):
   2000 episodes are up to 1.2M: a GPU job);
 * ``sac`` / ``ppo`` -- brax's own trainers on the same env, with lesions redrawn at every
   reset (:mod:`lapjax.bench.peers`), evaluated by lapjax's evaluation;
+* ``sb3-td3-her`` -- Stable-Baselines3's TD3 with its ``HerReplayBuffer`` on the goal env
+  (:mod:`lapjax.bench.sb3_peer`; the ``peers`` extra, refused with the install hint
+  without it);
 * the paper's reported values are a reference row, read off its text and Figs. 14-17.
 
 Output (``--out DIR``, default ``runs/bench-sample-efficiency``): ``METHOD.json`` per
@@ -80,7 +83,7 @@ ABLATIONS = {
     "efficient-utd-1/16": {"updates_per_iter": 1},
 }
 LAPJAX_METHODS = ["efficient", *ABLATIONS, "fast", "paper-d2", "paper-d1"]
-PEER_METHODS = ["sac", "ppo"]
+PEER_METHODS = ["sac", "ppo", "sb3-td3-her"]
 ALL_METHODS = LAPJAX_METHODS + PEER_METHODS
 
 #: The paper's reported values (Yu et al. 2019, Sect. 5 and Figs. 14-17), read off its
@@ -104,8 +107,9 @@ SMOKE = {"hidden": (32, 32), "batch_size": 32, "warmup_steps": 256, "eval_n": 16
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--methods", default=",".join(ALL_METHODS),
-                   help=f"comma-separated subset of {','.join(ALL_METHODS)}")
+    p.add_argument("--methods", default=None,
+                   help=f"comma-separated subset of {','.join(ALL_METHODS)} (default: all; "
+                        "sb3-td3-her where the peers extra is installed)")
     p.add_argument("--seeds", type=int, default=5, help="seeds per method (default 5)")
     p.add_argument("--eval-every", type=int, default=10_000, help="env steps between evaluations")
     p.add_argument("--eval-n", type=int, default=1000, help="evaluation lesions (default 1000)")
@@ -238,15 +242,19 @@ def _jsonable(s: dict) -> dict:
 
 PEER_SMOKE = {"sac": {"hidden": (32, 32), "num_envs": 4, "batch_size": 32},
               "ppo": {"hidden": (32, 32), "num_envs": 16, "unroll_length": 8,
-                      "batch_size": 8, "num_minibatches": 2}}
+                      "batch_size": 8, "num_minibatches": 2},
+              "sb3-td3-her": {"net_arch": [32, 32], "batch_size": 32, "learning_starts": 700}}
 
 
 def peer_settings(method: str, *, total_steps: int, eval_every: int, smoke: bool) -> dict:
     """The settings a peer method runs with now, as its result file records them: brax's
     keywords (:func:`lapjax.bench.peers.train_peer`'s ``hparams``), the budget, the
     descriptor and the reward; a stored result is reused only if they are equal."""
-    from lapjax.bench import peers
+    from lapjax.bench import peers, sb3_peer
 
+    if method == "sb3-td3-her":
+        return json.loads(json.dumps({"total_steps": total_steps, **sb3_peer.settings_of(
+            PEER_SMOKE[method] if smoke else None)}))
     hp, hidden = peers._peer_hparams(method, PEER_SMOKE[method] if smoke else None, None,
                                      total_steps)
     brax_kw = {k: (list(v) if isinstance(v, tuple) else v) for k, v in hp.items()}
@@ -267,13 +275,18 @@ def run_peer(method: str, *, seeds: int, eval_every: int, eval_n: int, lesion_se
              total_steps: int, smoke: bool, seed_offset: int = 0, log=None) -> dict:
     """brax's trainer, one seed after another (:func:`lapjax.bench.peers.train_peer`),
     seeds ``seed_offset .. seed_offset + seeds - 1``."""
-    from lapjax.bench import peers
+    from lapjax.bench import peers, sb3_peer
 
     curves, params, compile_s, hparams = {}, None, [], {}
+    smoke_hp = PEER_SMOKE[method] if smoke else None
     for seed in range(seed_offset, seed_offset + seeds):
-        res = peers.train_peer(method, seed=seed, total_steps=total_steps, eval_every=eval_every,
-                               lesion_seed=lesion_seed, eval_n=eval_n,
-                               hparams=PEER_SMOKE[method] if smoke else None, **PEER_TASK)
+        if method == "sb3-td3-her":
+            res = sb3_peer.train_sb3(seed=seed, total_steps=total_steps, eval_every=eval_every,
+                                     lesion_seed=lesion_seed, eval_n=eval_n, hparams=smoke_hp)
+        else:
+            res = peers.train_peer(method, seed=seed, total_steps=total_steps,
+                                   eval_every=eval_every, lesion_seed=lesion_seed,
+                                   eval_n=eval_n, hparams=smoke_hp, **PEER_TASK)
         # time of an evaluation point = seconds since the call started minus all of the
         # call's compilation (brax compiles during its first epoch, before any point
         # past step 0), so it is run time like the lapjax methods' wall_s
@@ -288,8 +301,9 @@ def run_peer(method: str, *, seeds: int, eval_every: int, eval_n: int, lesion_se
                 f"{res['curve'][-1]['success_rate']:.3f} ({res.get('wall_s', math.nan):.0f} s)")
     plain = {k: v for k, v in hparams.items()
              if isinstance(v, (int, float, str, bool, tuple, list))}
+    task = {} if method == "sb3-td3-her" else PEER_TASK  # SB3's settings name its reward
     return {"method": method,
-            "settings": _jsonable({"total_steps": total_steps, **plain, **PEER_TASK}),
+            "settings": _jsonable({"total_steps": total_steps, **plain, **task}),
             "params": params, "compile_s": sum(compile_s) / max(len(compile_s), 1),
             "curves": curves, "episodes": [],
             "wall_note": "brax runs seeds one after another: wall_s is per seed"}
@@ -463,11 +477,23 @@ def _protocol(args, method: str, budget: int) -> dict:
 
 
 def _parse(args) -> tuple[list[str], dict]:
+    note = None
+    if args.methods is None:  # every method; SB3's only where its extra is installed
+        from lapjax.bench import sb3_peer
+
+        args.methods = ",".join(m for m in ALL_METHODS
+                                if m != "sb3-td3-her" or sb3_peer.available())
+        if not sb3_peer.available():
+            note = f"sb3-td3-her left out: {sb3_peer.INSTALL_HINT}"  # once the rest is valid
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     bad = [m for m in methods if m not in ALL_METHODS]
     if bad or not methods:
         raise InputError(f"--methods: got {args.methods!r}, allowed a comma-separated subset of "
                          f"{', '.join(ALL_METHODS)}")
+    if "sb3-td3-her" in methods:
+        from lapjax.bench import sb3_peer
+
+        sb3_peer.require("sb3-td3-her")
     for name in ("seeds", "eval_every", "eval_n", "budget"):
         v = getattr(args, name)
         if v < 1:
@@ -484,6 +510,8 @@ def _parse(args) -> tuple[list[str], dict]:
             raise InputError(f"--budget-of: got {item!r}, allowed METHOD=STEPS with METHOD in "
                              f"{', '.join(ALL_METHODS)} and STEPS >= 1")
         budgets[m] = int(v)
+    if note:
+        print(note, file=sys.stderr)
     return methods, budgets
 
 

@@ -1,0 +1,181 @@
+"""Stable-Baselines3 as a peer: TD3 with its ``HerReplayBuffer`` on the goal env.
+
+The library most users would reach for.  It trains on :class:`lapjax.env.gym_adapter.
+LaparoscopeGoalEnv` (the same jitted ``reset_fn``/``step_fn`` as lapjax's own learners,
+NumPy in and out; ``compute_reward`` replays a transition for a relabelled goal through
+:meth:`~lapjax.env.laparoscope.LaparoscopeEnv.goal_transition`, the code lapjax's own
+hindsight replay uses) and is evaluated like every other method: its deterministic
+policy (``predict(..., deterministic=True)``) on the fixed lesion set
+``eval_keys(lesion_seed, eval_n)``, 600 steps, by :func:`evaluate_sb3` (a host loop over
+one batched jitted env step per control step, the goal env's own observation features).
+
+Settings (:data:`SB3_DEFAULTS`): SB3's TD3 with the HER settings of its documentation
+(``n_sampled_goal`` 4, ``"future"`` goals), the task's best reward (``log`` with action
+cost 0.05, as ``efficient``), 128x128 networks, batch 256, gamma 0.98, Gaussian action
+noise 0.2, one gradient step per env step (update-to-data 1), 2,000 steps of warm-up.
+Each ``updates`` count is SB3's own ``_n_updates``.
+
+Needs the ``peers`` extra (``pip install 'lapjax[peers]'``: stable-baselines3 and torch);
+:func:`require` refuses the method with that hint when they are missing.  Nothing here
+imports torch before a run starts, so the suite never needs it.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Callable
+
+from lapjax.errors import InputError
+
+INSTALL_HINT = "pip install 'lapjax[peers]'"
+
+#: the settings of the SB3 method (every one is recorded in its result file)
+SB3_DEFAULTS: dict = {
+    "algo": "td3", "learning_rate": 1e-3, "batch_size": 256, "gamma": 0.98, "tau": 0.005,
+    "buffer_size": 100_000, "learning_starts": 2_000, "train_freq": 1, "gradient_steps": 1,
+    "policy_delay": 2, "action_noise_std": 0.2, "net_arch": [128, 128],
+    "n_sampled_goal": 4, "goal_selection_strategy": "future",
+    "reward": "log", "action_cost": 0.05,
+}
+
+
+def available() -> bool:
+    """Stable-Baselines3 and torch can be imported."""
+    try:
+        import stable_baselines3  # noqa: F401
+        import torch  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def require(method: str) -> None:
+    if not available():
+        raise InputError(f"--methods: {method} needs Stable-Baselines3 and torch, which are "
+                         f"not installed: {INSTALL_HINT}")
+
+
+def settings_of(hparams: dict | None = None) -> dict:
+    """The method's settings: :data:`SB3_DEFAULTS` with ``hparams`` over them."""
+    s = {**SB3_DEFAULTS, **(hparams or {})}
+    unknown = sorted(set(s) - set(SB3_DEFAULTS))
+    if unknown:
+        raise InputError(f"sb3 hparams: got unknown {', '.join(unknown)}, allowed "
+                         f"{', '.join(SB3_DEFAULTS)}")
+    return s
+
+
+def _goal_env(s: dict):
+    from lapjax.env.gym_adapter import LaparoscopeGoalEnv
+    from lapjax.env.laparoscope import LaparoscopeEnv
+
+    base = LaparoscopeEnv(descriptor="fine", reward=s["reward"], episode_length=600)
+    params = base.params.replace(action_cost=float(s["action_cost"]))
+    return LaparoscopeGoalEnv(env=base, params=params), base, params
+
+
+def evaluate_sb3(model, base, params, lesion_keys, episode_length: int = 600):
+    """The deterministic policy of ``model`` on every lesion key's reset, as
+    :func:`lapjax.train.evaluation.evaluate_policy` plays it (an episode stops at its
+    success; a lesion's steps are its episode length), with the policy on the host."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from lapjax.env.gym_adapter import _core
+    from lapjax.train.evaluation import EvalOut, min_steps_fn
+
+    features = jax.jit(jax.vmap(_core(base, {}).goal()[0]))
+    v_reset = jax.jit(jax.vmap(base.reset_fn, in_axes=(None, 0)))
+    v_step = jax.jit(jax.vmap(base.step_fn, in_axes=(None, 0, 0)))
+    s = v_reset(params, lesion_keys)
+    m = lesion_keys.shape[0]
+    min_steps = np.asarray(jax.vmap(min_steps_fn(base), in_axes=(None, 0))(params, s),
+                           np.float32)
+    ret = np.zeros(m, np.float32)
+    steps = np.zeros(m, np.int32)
+    succ = np.zeros(m, bool)
+    active = np.ones(m, bool)
+    for _ in range(episode_length):
+        if not active.any():
+            break
+        obs, achieved, desired, _ = features(s.pipeline_state)
+        act, _ = model.predict({"observation": np.asarray(obs), "achieved_goal":
+                                np.asarray(achieved), "desired_goal": np.asarray(desired)},
+                               deterministic=True)
+        s2 = v_step(params, s, jnp.asarray(act, jnp.float32))
+        r, ok, done = (np.asarray(x) for x in (s2.reward, s2.info["success"], s2.done))
+        ret += np.where(active, r, 0.0)
+        steps += active
+        succ |= active & (ok > 0.5)
+        active &= done < 0.5
+        keep = jnp.asarray(active)
+        s = jax.tree.map(lambda a, b: jnp.where(keep.reshape(keep.shape + (1,) * (a.ndim - 1)),
+                                                a, b), s2, s)
+    return EvalOut(succ, steps, ret, min_steps)
+
+
+def train_sb3(*, seed: int, total_steps: int, eval_every: int, lesion_seed: int, eval_n: int,
+              hparams: dict | None = None,
+              progress: Callable[[dict], None] | None = None) -> dict:
+    """Train SB3's TD3 + HER for ``total_steps`` env steps, evaluating every
+    ``eval_every``; the result has :func:`lapjax.bench.peers.train_peer`'s keys
+    (``curve`` rows with ``env_steps``, ``updates``, ``elapsed_s`` and the evaluation)."""
+    require("sb3-td3-her")
+    import numpy as np
+    import torch
+    from stable_baselines3 import TD3, HerReplayBuffer
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    from lapjax.train.evaluation import eval_keys, summarize_eval
+
+    s = settings_of(hparams)
+    if s["algo"] != "td3":
+        raise InputError(f"sb3 algo: got {s['algo']!r}, allowed 'td3'")
+    torch.manual_seed(seed)
+    env, base, params = _goal_env(s)
+    env.reset(seed=seed)
+    keys = eval_keys(lesion_seed, eval_n)
+    model = TD3(
+        "MultiInputPolicy", env, learning_rate=s["learning_rate"], batch_size=s["batch_size"],
+        gamma=s["gamma"], tau=s["tau"], buffer_size=s["buffer_size"],
+        learning_starts=s["learning_starts"], train_freq=s["train_freq"],
+        gradient_steps=s["gradient_steps"], policy_delay=s["policy_delay"],
+        action_noise=NormalActionNoise(np.zeros(3), s["action_noise_std"] * np.ones(3)),
+        replay_buffer_class=HerReplayBuffer,
+        replay_buffer_kwargs=dict(n_sampled_goal=s["n_sampled_goal"],
+                                  goal_selection_strategy=s["goal_selection_strategy"],
+                                  copy_info_dict=True),
+        policy_kwargs=dict(net_arch=list(s["net_arch"])), seed=seed, device="cpu", verbose=0)
+    curve: list = []
+    timing = {"eval_s": 0.0}
+    t0 = time.time()
+
+    def evaluate(n_steps: int) -> None:
+        t = time.time()
+        row = summarize_eval(evaluate_sb3(model, base, params, keys))
+        timing["eval_s"] += time.time() - t
+        row = {"env_steps": n_steps, "updates": int(model._n_updates),
+               "elapsed_s": time.time() - t0 - timing["eval_s"], **row}
+        curve.append(row)
+        if progress:
+            progress(row)
+
+    class _Every(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps % eval_every == 0 or self.num_timesteps == total_steps:
+                evaluate(self.num_timesteps)
+            return True
+
+    evaluate(0)
+    model.learn(total_timesteps=total_steps, callback=_Every())
+    if curve[-1]["env_steps"] != total_steps:
+        evaluate(total_steps)
+    wall = time.time() - t0
+    n_params = sum(int(p.numel()) for p in model.policy.parameters())
+    return {"method": "sb3-td3-her", "curve": curve, "params_count": n_params,
+            "params_count_total": n_params, "hparams": s, "wall_s": wall,
+            "compile_s": 0.0, "eval_s": timing["eval_s"],
+            "train_s": wall - timing["eval_s"], "brax_walltime_s": math.nan}
