@@ -64,3 +64,14 @@ def test_cuda_extra_pins_the_same_jax():
     jax_pin = next(d for d in deps if d.startswith("jax=="))
     extra = py["project"]["optional-dependencies"]["cuda12"]
     assert extra == [f"jax[cuda12]=={jax_pin.split('==')[1]}"]
+
+
+def test_info_names_the_compilation_cache_in_force(tmp_path):
+    import os
+
+    for value, want in ((str(tmp_path / "xla"), str(tmp_path / "xla")), ("0", None)):
+        env = {**os.environ, "LAPJAX_COMPILATION_CACHE": value}
+        res = subprocess.run([sys.executable, "-m", "lapjax", "info", "--json"],
+                             capture_output=True, text=True, timeout=120, env=env)
+        assert res.returncode == 0, res.stderr
+        assert json.loads(res.stdout)["compilation_cache"] == want

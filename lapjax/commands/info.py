@@ -8,6 +8,7 @@ versions; the default backend and every device JAX sees (platform, kind, and mem
 where the backend reports it); the process count and index (``jax.distributed``); the
 default matmul precision (GPUs run float32 matmuls in TF32 unless it is "highest"; set
 it with ``lapjax --matmul-precision`` or ``JAX_DEFAULT_MATMUL_PRECISION``) and
+the persistent compilation cache directory (``LAPJAX_COMPILATION_CACHE``, off: None) and
 the ``XLA_FLAGS`` / ``JAX_*`` environment in force.
 """
 
@@ -42,5 +43,6 @@ def run(args) -> int:
     print(f"matmul    precision {prec}"
           + (note.get(info["backend"], "") if prec != "highest" else "")
           + "  [lapjax --matmul-precision / JAX_DEFAULT_MATMUL_PRECISION]")
+    print(f"cache     {info['compilation_cache'] or 'off'}  [LAPJAX_COMPILATION_CACHE; 0: off]")
     print("env       " + (" ".join(f"{k}={val}" for k, val in info["env"].items()) or "(none)"))
     return 0

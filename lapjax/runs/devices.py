@@ -63,6 +63,8 @@ def collect() -> dict:
         "process_count": jax.process_count(),
         "process_index": jax.process_index(),
         "matmul_precision": matmul_precision(),
+        # the persistent compilation cache in force (lapjax.cli turns it on; None: off)
+        "compilation_cache": jax.config.jax_compilation_cache_dir or None,
         "env": {k: v for k, v in sorted(os.environ.items())
                 if k == "XLA_FLAGS" or k.startswith("JAX_")},
     }
