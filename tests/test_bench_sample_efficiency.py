@@ -295,9 +295,10 @@ def test_sb3_is_refused_with_the_install_hint_when_its_extra_is_absent(tmp_path,
 def test_the_default_methods_leave_sb3_out_without_its_extra(monkeypatch, capsys, tmp_path):
     monkeypatch.setitem(sys.modules, "stable_baselines3", None)
     args = _args(tmp_path)
-    methods, _ = se._parse(args)
+    methods, _, note = se._parse(args)
     assert methods == [m for m in se.ALL_METHODS if m != "sb3-td3-her"]
-    assert "sb3-td3-her left out: pip install 'lapjax[peers]'" in capsys.readouterr().err
+    assert note == "sb3-td3-her left out: pip install 'lapjax[peers]'"
+    assert capsys.readouterr().err == "", "printed by run, once every flag is valid"
 
 
 def test_the_benchmark_and_its_sb3_peer_import_without_torch():

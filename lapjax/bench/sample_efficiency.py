@@ -476,7 +476,8 @@ def _protocol(args, method: str, budget: int) -> dict:
     return proto
 
 
-def _parse(args) -> tuple[list[str], dict]:
+def _parse(args) -> tuple[list[str], dict, str | None]:
+    """The methods, their budgets, and a note for stderr once everything is valid."""
     note = None
     if args.methods is None:  # every method; SB3's only where its extra is installed
         from lapjax.bench import sb3_peer
@@ -484,7 +485,7 @@ def _parse(args) -> tuple[list[str], dict]:
         args.methods = ",".join(m for m in ALL_METHODS
                                 if m != "sb3-td3-her" or sb3_peer.available())
         if not sb3_peer.available():
-            note = f"sb3-td3-her left out: {sb3_peer.INSTALL_HINT}"  # once the rest is valid
+            note = f"sb3-td3-her left out: {sb3_peer.INSTALL_HINT}"
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     bad = [m for m in methods if m not in ALL_METHODS]
     if bad or not methods:
@@ -510,14 +511,12 @@ def _parse(args) -> tuple[list[str], dict]:
             raise InputError(f"--budget-of: got {item!r}, allowed METHOD=STEPS with METHOD in "
                              f"{', '.join(ALL_METHODS)} and STEPS >= 1")
         budgets[m] = int(v)
-    if note:
-        print(note, file=sys.stderr)
-    return methods, budgets
+    return methods, budgets, note
 
 
 def run(args) -> int:
 
-    methods, budgets = _parse(args)
+    methods, budgets, note = _parse(args)
     if args.smoke:
         args.eval_every, args.eval_n = min(args.eval_every, 1000), min(args.eval_n, 16)
         args.budget = min(args.budget, 2000)
@@ -530,6 +529,9 @@ def run(args) -> int:
 
     def log(msg):
         print(msg, file=sys.stderr, flush=True)
+
+    if note:  # only once every flag is valid: a refusal stays one line
+        log(note)
 
     results = []
     for m in methods:
