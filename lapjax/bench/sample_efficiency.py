@@ -277,7 +277,7 @@ def run_peer(method: str, *, seeds: int, eval_every: int, eval_n: int, lesion_se
     seeds ``seed_offset .. seed_offset + seeds - 1``."""
     from lapjax.bench import peers, sb3_peer
 
-    curves, params, compile_s, hparams = {}, None, [], {}
+    curves, params, compile_s = {}, None, []
     smoke_hp = PEER_SMOKE[method] if smoke else None
     for seed in range(seed_offset, seed_offset + seeds):
         if method == "sb3-td3-her":
@@ -295,15 +295,12 @@ def run_peer(method: str, *, seeds: int, eval_every: int, eval_n: int, lesion_se
                         for p in res["curve"]]
         params = res.get("params_count_total", res.get("params_count"))
         compile_s.append(float(res.get("compile_s", math.nan)))
-        hparams = res.get("hparams", {})
         if log:
             log(f"{method} seed {seed}: final eval success "
                 f"{res['curve'][-1]['success_rate']:.3f} ({res.get('wall_s', math.nan):.0f} s)")
-    plain = {k: v for k, v in hparams.items()
-             if isinstance(v, (int, float, str, bool, tuple, list))}
-    task = {} if method == "sb3-td3-her" else PEER_TASK  # SB3's settings name its reward
     return {"method": method,
-            "settings": _jsonable({"total_steps": total_steps, **plain, **task}),
+            "settings": peer_settings(method, total_steps=total_steps, eval_every=eval_every,
+                                      smoke=smoke),
             "params": params, "compile_s": sum(compile_s) / max(len(compile_s), 1),
             "curves": curves, "episodes": [],
             "wall_note": "brax runs seeds one after another: wall_s is per seed"}
@@ -482,9 +479,9 @@ def _parse(args) -> tuple[list[str], dict, str | None]:
     if args.methods is None:  # every method; SB3's only where its extra is installed
         from lapjax.bench import sb3_peer
 
-        args.methods = ",".join(m for m in ALL_METHODS
-                                if m != "sb3-td3-her" or sb3_peer.available())
-        if not sb3_peer.available():
+        have_sb3 = sb3_peer.available()
+        args.methods = ",".join(m for m in ALL_METHODS if m != "sb3-td3-her" or have_sb3)
+        if not have_sb3:
             note = f"sb3-td3-her left out: {sb3_peer.INSTALL_HINT}"
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     bad = [m for m in methods if m not in ALL_METHODS]

@@ -22,6 +22,7 @@ imports torch before a run starts, so the suite never needs it.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from typing import Callable
@@ -75,24 +76,46 @@ def _goal_env(s: dict):
     return LaparoscopeGoalEnv(env=base, params=params), base, params
 
 
+@functools.lru_cache(maxsize=4)
+def _eval_programs(base):
+    """Jitted, once per env: ``reset(params, keys) -> (states, min_steps, goal obs)`` and
+    ``step(params, states, actions, active) -> (states, reward, success, done, goal obs)``
+    (finished episodes keep their state, as in :func:`lapjax.train.evaluation.evaluate_policy`)."""
+    import jax
+
+    from lapjax.env.gym_adapter import _core
+    from lapjax.train.evaluation import _where_tree, min_steps_fn
+
+    features = jax.vmap(_core(base, {}).goal()[0])
+    get_min = jax.vmap(min_steps_fn(base), in_axes=(None, 0))
+
+    def obs_of(s):
+        obs, achieved, desired, _ = features(s.pipeline_state)
+        return {"observation": obs, "achieved_goal": achieved, "desired_goal": desired}
+
+    def reset(params, keys):
+        s = jax.vmap(base.reset_fn, in_axes=(None, 0))(params, keys)
+        return s, get_min(params, s), obs_of(s)
+
+    def step(params, s, act, active):
+        s2 = jax.vmap(base.step_fn, in_axes=(None, 0, 0))(params, s, act)
+        kept = _where_tree(active & (s2.done < 0.5), s2, s)
+        return kept, s2.reward, s2.info["success"], s2.done, obs_of(kept)
+
+    return jax.jit(reset), jax.jit(step)
+
+
 def evaluate_sb3(model, base, params, lesion_keys, episode_length: int = 600):
     """The deterministic policy of ``model`` on every lesion key's reset, as
     :func:`lapjax.train.evaluation.evaluate_policy` plays it (an episode stops at its
     success; a lesion's steps are its episode length), with the policy on the host."""
-    import jax
-    import jax.numpy as jnp
     import numpy as np
 
-    from lapjax.env.gym_adapter import _core
-    from lapjax.train.evaluation import EvalOut, min_steps_fn
+    from lapjax.train.evaluation import EvalOut
 
-    features = jax.jit(jax.vmap(_core(base, {}).goal()[0]))
-    v_reset = jax.jit(jax.vmap(base.reset_fn, in_axes=(None, 0)))
-    v_step = jax.jit(jax.vmap(base.step_fn, in_axes=(None, 0, 0)))
-    s = v_reset(params, lesion_keys)
+    reset, step = _eval_programs(base)
+    s, min_steps, obs = reset(params, lesion_keys)
     m = lesion_keys.shape[0]
-    min_steps = np.asarray(jax.vmap(min_steps_fn(base), in_axes=(None, 0))(params, s),
-                           np.float32)
     ret = np.zeros(m, np.float32)
     steps = np.zeros(m, np.int32)
     succ = np.zeros(m, bool)
@@ -100,20 +123,13 @@ def evaluate_sb3(model, base, params, lesion_keys, episode_length: int = 600):
     for _ in range(episode_length):
         if not active.any():
             break
-        obs, achieved, desired, _ = features(s.pipeline_state)
-        act, _ = model.predict({"observation": np.asarray(obs), "achieved_goal":
-                                np.asarray(achieved), "desired_goal": np.asarray(desired)},
-                               deterministic=True)
-        s2 = v_step(params, s, jnp.asarray(act, jnp.float32))
-        r, ok, done = (np.asarray(x) for x in (s2.reward, s2.info["success"], s2.done))
-        ret += np.where(active, r, 0.0)
+        act, _ = model.predict({k: np.asarray(v) for k, v in obs.items()}, deterministic=True)
+        s, r, ok, done, obs = step(params, s, np.asarray(act, np.float32), active)
+        ret += np.where(active, np.asarray(r), 0.0)
         steps += active
-        succ |= active & (ok > 0.5)
-        active &= done < 0.5
-        keep = jnp.asarray(active)
-        s = jax.tree.map(lambda a, b: jnp.where(keep.reshape(keep.shape + (1,) * (a.ndim - 1)),
-                                                a, b), s2, s)
-    return EvalOut(succ, steps, ret, min_steps)
+        succ |= active & (np.asarray(ok) > 0.5)
+        active &= np.asarray(done) < 0.5
+    return EvalOut(succ, steps, ret, np.asarray(min_steps, np.float32))
 
 
 def train_sb3(*, seed: int, total_steps: int, eval_every: int, lesion_seed: int, eval_n: int,
