@@ -7,8 +7,10 @@ is recorded as ``"timeout"``; the benchmarks skip, and list, the cases that woul
 
 1. ``info``: ``lapjax info --json``;
 2. ``env``: ``lapjax bench env`` (1 .. 1M envs on an accelerator);
-3. ``learner_paper``, ``learner_fast``: ``lapjax bench learner`` at the paper and fast
-   sizes for 1 .. 1024 vmapped seeds;
+3. ``learner_paper``, ``learner_fast``, ``learner_efficient``: ``lapjax bench learner``
+   at each preset's size and update ratio for 1 .. 1024 vmapped seeds, with the
+   throughput as runs of 100k env steps per hour (how many agents x 100k env steps the
+   GPU trains per hour at that seed count);
 4. ``paper_protocol``: ``lapjax train --preset paper`` (10 seeds, evaluation every 120k
    env steps on 1000 lesions) for the full budget of 1.2M env steps per seed, or as far as
    its slice allows at the rate ``learner_paper`` measured (the smallest seed count >= 10:
@@ -44,8 +46,9 @@ from lapjax import jsonout
 PAPER_FULL_STEPS = 2000 * 600  # the paper's budget per seed (an upper bound: episodes end early)
 
 # time slices (s) of the full run; they sum to 570 s so the whole script stays under 10 min
-SLICES = {"info": 30, "env": 60, "learner_paper": 120, "learner_fast": 75,
-          "paper_protocol": 130, "fast_to_95": 100, "sweep": 55}
+SLICES = {"info": 30, "env": 50, "learner_paper": 95, "learner_fast": 70,
+          "learner_efficient": 75, "paper_protocol": 115, "fast_to_95": 90, "sweep": 45}
+assert sum(SLICES.values()) == 570
 SMALL_SLICES = {k: 300 for k in SLICES}  # the CPU smoke run: generous, it is not timed
 GRACE_S = 30  # after Ctrl-C, before a kill
 
@@ -63,6 +66,9 @@ def _commands(small: bool, out: Path, sl: dict) -> dict:
                               "--iters", "2", "--json"] + lim("learner_paper"),
             "learner_fast": ["bench", "learner", "--networks", "fast", "--small", "--seeds", "1",
                              "--iters", "2", "--json"] + lim("learner_fast"),
+            "learner_efficient": ["bench", "learner", "--networks", "efficient", "--small",
+                                  "--seeds", "1", "--iters", "2", "--json"]
+            + lim("learner_efficient"),
             # 2048 steps in 2 chunks of 1024 (64 steps of 16 envs): one chunk program
             "fast_to_95": ["bench", "sample-efficiency", "--methods", "fast", "--smoke", "--seeds",
                            "1", "--eval-every", "1024", "--budget-of", "fast=2048", "--eval-n", "8",
@@ -76,6 +82,8 @@ def _commands(small: bool, out: Path, sl: dict) -> dict:
         "env": ["bench", "env", "--json", "-"],
         "learner_paper": ["bench", "learner", "--networks", "paper", "--json"] + lim("learner_paper"),
         "learner_fast": ["bench", "learner", "--networks", "fast", "--json"] + lim("learner_fast"),
+        "learner_efficient": ["bench", "learner", "--networks", "efficient", "--json"]
+        + lim("learner_efficient"),
         "fast_to_95": ["bench", "sample-efficiency", "--methods", "fast", "--seeds", "4",
                        "--eval-every", "50000", "--out", str(out / "fast_to_95"), "--no-plot",
                        "--json"],
@@ -202,7 +210,9 @@ def table(rep: dict) -> str:
                 lines.append(f"| learner | {r['network']} {tuple(r['hidden'])}, {r['seeds']} seeds | "
                              f"{_f(r.get('env_steps_per_s'))} | {_f(r.get('updates_per_s'))} | "
                              + (r["error"] if "error" in r else
-                                f"first chunk (compile) {_f(r.get('first_chunk_s'), '.1f')} s") + " |")
+                                f"{_f(r.get('runs_of_100k_per_hour'), ',.1f')} runs of 100k env steps "
+                                f"per hour; first chunk (compile) {_f(r.get('first_chunk_s'), '.1f')} s")
+                             + " |")
             for c in res.get("skipped_for_time", []):
                 lines.append(f"| learner | {c['network']}, {c['seeds']} seeds | | | skipped (time) |")
         elif name == "paper_protocol":
@@ -259,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
     cmds = _commands(args.small, out, sl)
     t0 = time.time()
     sections = {}
-    for name in ("info", "env", "learner_paper", "learner_fast"):
+    for name in ("info", "env", "learner_paper", "learner_fast", "learner_efficient"):
         sections[name] = run_step(name, cmds[name], sl[name], env, log_dir)
     sections["paper_protocol"] = run_paper(out, args.small, sl["paper_protocol"],
                                            sections["learner_paper"].get("result"), env, log_dir)

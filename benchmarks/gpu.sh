@@ -5,8 +5,8 @@
 #   benchmarks/gpu.sh --small          # every step on the CPU at tiny sizes (the test suite)
 #
 # Steps (each a `lapjax` command in its own process, with its own time slice; the slices
-# sum to 9.5 minutes): lapjax info; bench env (1 .. 1M envs); bench learner at the paper
-# and fast sizes (1 .. 1024 vmapped seeds); the paper protocol (10 seeds, up to the full
+# sum to 9.5 minutes): lapjax info; bench env (1 .. 1M envs); bench learner at the paper,
+# fast and efficient sizes (1 .. 1024 vmapped seeds, also as runs of 100k env steps per hour); the paper protocol (10 seeds, up to the full
 # 1.2M env steps per seed: as many as fit its slice at the measured rate); the fast
 # preset's wall time to 95 % success; bench sweep.  Writes DIR/gpu.json and DIR/table.md
 # (default DIR: runs/gpu-bench) and prints the table.  Details: benchmarks/gpu.py.

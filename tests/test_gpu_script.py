@@ -10,7 +10,8 @@ import pytest
 from lapjax import jsonout
 
 ROOT = Path(__file__).parents[1]
-SECTIONS = ["info", "env", "learner_paper", "learner_fast", "paper_protocol", "fast_to_95", "sweep"]
+SECTIONS = ["info", "env", "learner_paper", "learner_fast", "learner_efficient", "paper_protocol",
+            "fast_to_95", "sweep"]
 
 
 def _gpu_module():
@@ -37,9 +38,15 @@ def test_small_run_has_every_section(small):
         assert s[name]["status"] == "ok" and s[name]["result"], name
     assert s["info"]["result"]["backend"] == "cpu"
     assert {r["impl"] for r in s["env"]["result"]["rows"]} == {"jax", "numpy-vec", "python-loop"}
-    for net in ("paper", "fast"):
+    for net in ("paper", "fast", "efficient"):
         cases = s[f"learner_{net}"]["result"]["cases"]
         assert [c["network"] for c in cases] == [net] and cases[0]["updates_per_s"] > 0
+        # runs of 100k env steps per hour: the env-step rate over 100k, per hour
+        c = cases[0]
+        assert c["runs_of_100k_per_hour"] == pytest.approx(c["env_steps_per_s"] * 3600 / 1e5)
+    # the efficient case trains at its preset's update ratio (32 updates per 16-env step)
+    eff = s["learner_efficient"]["result"]["cases"][0]
+    assert eff["updates_per_s"] / eff["env_steps_per_s"] == pytest.approx(2.0)
     paper = s["paper_protocol"]
     assert paper["result"]["n_runs"] == 1 and paper["eval"]
     assert paper["result"]["mean"]["env_steps"] == paper["budget"]["total_steps"]
@@ -54,6 +61,7 @@ def test_small_run_has_every_section(small):
     assert table.strip() in stdout
     for word in ("env", "learner", "paper protocol", "fast to 95 %", "sweep"):
         assert f"| {word} |" in table
+    assert "runs of 100k env steps per hour" in table
 
 
 def test_full_run_fits_ten_minutes_and_paper_budget_follows_the_rate():

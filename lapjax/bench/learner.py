@@ -25,6 +25,7 @@ from lapjax import jsonout
 from lapjax.errors import InputError
 
 CPU_SEEDS = (1, 8, 32)
+RUN_STEPS = 100_000  # the env steps of one run in runs_of_100k_per_hour
 ACCELERATOR_SEEDS = (1, 8, 32, 128, 512, 1024)
 NETWORKS = ("paper", "fast", "efficient")
 SMALL = {"paper": {"hidden": (32, 32, 8), "buffer_size": 4096},
@@ -103,6 +104,9 @@ def _case(name: str, settings: dict, seeds: int, iters: int) -> dict:
     steps = cfg.chunk_iters * cfg.num_envs * seeds
     updates = cfg.chunk_iters * cfg.updates_per_iter * seeds
     return {**row, "env_steps_per_s": steps / dt, "updates_per_s": updates / dt,
+            # the throughput as whole runs: how many seeds x 100k env steps an hour trains
+            # at this rate (the preset's own update ratio; compile and evaluation apart)
+            "runs_of_100k_per_hour": steps / dt * 3600 / RUN_STEPS,
             "first_chunk_s": compile_s, "timed_s": dt}
 
 
@@ -128,12 +132,13 @@ def _replay_case(kind: str, seeds: int, size: int = 200_000, n: int = 16) -> dic
 
 
 def format_row(r: dict) -> str:
-    head = (f"{r['network']:>6} {str(tuple(r['hidden'])):>16} batch {r['batch']:>4} "
+    head = (f"{r['network']:>9} {str(tuple(r['hidden'])):>16} batch {r['batch']:>4} "
             f"envs {r['num_envs']:>3} seeds {r['seeds']:>5}: ")
     if "error" in r:
         return head + r["error"]
     return head + (f"{r['env_steps_per_s']:>10.0f} env steps/s {r['updates_per_s']:>9.0f} "
-                   f"updates/s  (first chunk incl. compile {r['first_chunk_s']:.1f} s)")
+                   f"updates/s {r['runs_of_100k_per_hour']:>8.1f} runs of 100k steps/h  "
+                   f"(first chunk incl. compile {r['first_chunk_s']:.1f} s)")
 
 
 def run(args) -> int:
