@@ -47,7 +47,9 @@ def test_every_method_has_a_valid_setting():
             got = se.run_settings(se.method_settings(m, budget=0, smoke=False), **kw)
             changed = {k for k in set(got) | set(base) if got.get(k) != base.get(k)}
             assert changed == set(se.ABLATIONS[m]), (m, changed)
-    assert set(se.PEER_METHODS) == set(se.PEER_SMOKE)
+    # every peer has smoke sizes: brax variants through their trainer's
+    assert {se.PEER_VARIANTS[m][0] if m in se.PEER_VARIANTS else m
+            for m in se.PEER_METHODS} == set(se.PEER_SMOKE)
 
 
 def test_smoke_json_has_every_method(smoke):
@@ -131,7 +133,9 @@ def test_rerun_reuses_finished_methods(smoke, tmp_path):
 
 
 @pytest.mark.parametrize("argv", [["--methods", "efficient,nope"], ["--seeds", "0"],
-                                  ["--budget-of", "fast=abc"], ["--eval-every", "-5"]])
+                                  ["--budget-of", "fast=abc"], ["--eval-every", "-5"],
+                                  ["--peer-set", "efficient:lr=1"], ["--peer-set", "sac:seed=3"],
+                                  ["--peer-set", "sac-utd-1:learning_rate"]])
 def test_bad_flags_exit_2(argv, tmp_path):
     res = subprocess.run([sys.executable, "-m", "lapjax.cli", "bench", "sample-efficiency",
                           "--out", str(tmp_path), *argv], capture_output=True, text=True,
@@ -353,3 +357,70 @@ def test_sb3_evaluation_loop_plays_like_lapjax_evaluation():
                                atol=1e-4)
     np.testing.assert_array_equal(got.min_steps, np.asarray(want.min_steps))
     assert got.success.any() or got.steps.max() == 120
+
+
+# ------------------------------------------------------------------ peer variants, --peer-set
+
+
+def test_peer_variants_train_brax_with_their_keywords_and_task(tmp_path, monkeypatch):
+    """Each variant reaches brax's trainer with its keywords and task; the update ratio of
+    sac-utd-1 / -2 is lapjax's definition (updates per env step: 16 envs x k / 16)."""
+    from lapjax.bench import peers
+
+    seen = {}
+
+    def fake(trainer, *, seed, hparams, descriptor, reward, action_cost, **kw):
+        seen[(trainer, seed)] = (dict(hparams), descriptor, reward, action_cost)
+        return {"curve": [{**POINT, "elapsed_s": 1.0}], "params_count": 1, "compile_s": 0.0}
+
+    monkeypatch.setattr(peers, "train_peer", fake)
+    for m, ratio in (("sac-utd-1", 1.0), ("sac-utd-2", 2.0)):
+        seen.clear()
+        res = se.run_peer(m, seeds=1, eval_every=1000, eval_n=16, lesion_seed=0,
+                          total_steps=2000, smoke=False)
+        (hp, desc, reward, cost), = seen.values()
+        assert hp["grad_updates_per_step"] / peers.SAC_DEFAULTS["num_envs"] == ratio
+        assert (desc, reward, cost) == ("fine", "log", 0.05)
+        assert res["settings"]["reward"] == "log" and res["settings"]["action_cost"] == 0.05
+        assert res["settings"]["trainer"] == "sac"
+    seen.clear()
+    se.run_peer("sac-utd-1-paper", seeds=1, eval_every=1000, eval_n=16, lesion_seed=0,
+                total_steps=2000, smoke=False)
+    (hp, _, reward, cost), = seen.values()
+    assert (hp["grad_updates_per_step"], reward, cost) == (16, "paper", 0.0)
+    # the plain peers record what they did before the variants existed (no cost, no trainer)
+    rec = se.peer_settings("sac", total_steps=2000, eval_every=1000, smoke=False)
+    assert "action_cost" not in rec and "trainer" not in rec and rec["reward"] == "paper"
+    # ppo-1024: brax's PPO needs batch_size * num_minibatches divisible by num_envs
+    _, hp, _ = se.peer_config("ppo-1024", smoke=False)
+    assert hp["num_envs"] == 1024 and hp["batch_size"] * hp["num_minibatches"] % 1024 == 0
+
+
+def test_peer_set_changes_one_peer_and_its_recorded_settings(tmp_path, monkeypatch):
+    """--peer-set METHOD:KEY=VALUE reaches that peer's trainer (brax keyword or task key),
+    is recorded, and a result recorded without it is run again."""
+    from lapjax.bench import peers
+
+    seen = []
+
+    def fake(trainer, *, seed, hparams, reward, action_cost, **kw):
+        seen.append((hparams.get("learning_rate"), hparams.get("batch_size"), reward,
+                     action_cost))
+        return {"curve": [{**POINT, "elapsed_s": 1.0}], "params_count": 1, "compile_s": 0.0}
+
+    monkeypatch.setattr(peers, "train_peer", fake)
+    import argparse
+
+    p = argparse.ArgumentParser()
+    se.add_arguments(p)
+    base = ["--out", str(tmp_path), "--no-plot", "--smoke", "--seeds", "1",
+            "--methods", "sac-utd-1"]
+    assert se.run(p.parse_args(base)) == 0
+    assert seen == [(None, 32, "log", 0.05)]  # smoke batch; brax's default lr (not set)
+    tuned = base + ["--peer-set", "sac-utd-1:learning_rate=1e-3",
+                    "--peer-set", "sac-utd-1:batch_size=64", "--peer-set", "sac-utd-1:reward=paper"]
+    assert se.run(p.parse_args(tuned)) == 0
+    assert seen[-1] == (1e-3, 64, "paper", 0.05), "other settings: run again with them"
+    rec = json.loads((tmp_path / "sac-utd-1.json").read_text())["settings"]
+    assert (rec["learning_rate"], rec["batch_size"], rec["reward"]) == (1e-3, 64, "paper")
+    assert se.run(p.parse_args(tuned)) == 0 and len(seen) == 2, "same settings: reused"

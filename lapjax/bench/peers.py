@@ -463,7 +463,7 @@ def _total_params(method: str, net, act_key) -> int:
 def train_peer(method: str, *, seed: int, total_steps: int, eval_every: int,
                lesion_seed: int, eval_n: int, episode_length: int = 600,
                num_envs: int | None = None, hparams: dict | None = None,
-               descriptor: str = "fine", reward: str = "paper",
+               descriptor: str = "fine", reward: str = "paper", action_cost: float = 0.0,
                progress: Callable[[dict], None] | None = None) -> dict:
     """Train brax's ``method`` ("sac" | "ppo") on LaparoscopeEnv; lapjax-evaluated curve.
 
@@ -474,7 +474,7 @@ def train_peer(method: str, *, seed: int, total_steps: int, eval_every: int,
     for defaults, evaluation points, ``updates`` and timing.  ``progress(row)`` is called
     with every curve row.
     """
-    from lapjax.env.laparoscope import LaparoscopeEnv
+    from lapjax.env.laparoscope import EnvParams, LaparoscopeEnv
     from lapjax.train.evaluation import eval_keys
 
     _check_peer_args(method, total_steps, eval_every, eval_n, episode_length)
@@ -482,9 +482,13 @@ def train_peer(method: str, *, seed: int, total_steps: int, eval_every: int,
     n_after = max(1, -(-total_steps // eval_every))
     action_repeat = int(hp.get("action_repeat", 1))
 
-    env = LaparoscopeEnv(descriptor=descriptor, reward=reward, episode_length=None)
+    if not (isinstance(action_cost, (int, float)) and action_cost >= 0):
+        raise InputError(f"action_cost: got {action_cost!r}, allowed a number >= 0")
+    params = EnvParams.create(action_cost=float(action_cost))
+    env = LaparoscopeEnv(descriptor=descriptor, reward=reward, episode_length=None,
+                         params=params)
     eval_env = LaparoscopeEnv(descriptor=descriptor, reward=reward,
-                              episode_length=episode_length)
+                              episode_length=episode_length, params=params)
     lesion_keys = eval_keys(lesion_seed, eval_n)
     act_key = jax.random.PRNGKey(0)  # unused by deterministic policies
     evaluator = _lapjax_evaluator(eval_env, lesion_keys, episode_length, act_key)

@@ -37,7 +37,13 @@ Methods (``--methods``, comma-separated; default all):
   (``paper20``) / one (``joints``), for ``--budget`` env steps per seed (the paper's
   2000 episodes are up to 1.2M: a GPU job);
 * ``sac`` / ``ppo`` -- brax's own trainers on the same env, with lesions redrawn at every
-  reset (:mod:`lapjax.bench.peers`), evaluated by lapjax's evaluation;
+  reset (:mod:`lapjax.bench.peers`), evaluated by lapjax's evaluation, at
+  :mod:`lapjax.bench.peers`' defaults and the paper reward; their variants
+  (:data:`PEER_VARIANTS`) ``sac-utd-1`` / ``sac-utd-2`` (update-to-data 1 / 2, as
+  ``efficient``'s rows), ``sac-utd-1-paper`` (ratio 1, the paper reward) and ``ppo-1024``
+  (1,024 envs), each with the task's best reward (``log`` + action cost 0.05) unless
+  named ``-paper``; ``--peer-set METHOD:KEY=VALUE`` changes a brax keyword or the task
+  (``reward``, ``action_cost``) of one peer for a tuning run, recorded in its settings;
 * ``sb3-td3-her`` -- Stable-Baselines3's TD3 with its ``HerReplayBuffer`` on the goal env
   (:mod:`lapjax.bench.sb3_peer`; the ``peers`` extra, refused with the install hint
   without it);
@@ -83,7 +89,25 @@ ABLATIONS = {
     "efficient-utd-1/16": {"updates_per_iter": 1},
 }
 LAPJAX_METHODS = ["efficient", *ABLATIONS, "fast", "paper-d2", "paper-d1"]
-PEER_METHODS = ["sac", "ppo", "sb3-td3-her"]
+#: the task the brax peers learn by default (train_peer's defaults): lapjax's descriptor,
+#: the paper's reward, no action cost
+PEER_TASK = {"descriptor": "fine", "reward": "paper"}
+#: the task's best reward, as ``efficient`` trains on it (docs/results/presets.md)
+BEST_TASK = {"descriptor": "fine", "reward": "log", "action_cost": 0.05}
+#: brax peer methods: name -> (brax trainer, its keywords over peers' defaults, the task)
+PEER_VARIANTS: dict[str, tuple[str, dict, dict]] = {
+    "sac": ("sac", {}, PEER_TASK),
+    "ppo": ("ppo", {}, PEER_TASK),
+    # 16 envs x 16 (32) updates per vector step: update-to-data 1 (2), as efficient's rows
+    "sac-utd-1": ("sac", {"grad_updates_per_step": 16}, BEST_TASK),
+    "sac-utd-2": ("sac", {"grad_updates_per_step": 32}, BEST_TASK),
+    "sac-utd-1-paper": ("sac", {"grad_updates_per_step": 16}, PEER_TASK),
+    # the env count PPO is made for; 256 x 20 x 4 = 20,480 env steps per PPO iteration
+    "ppo-1024": ("ppo", {"num_envs": 1024, "batch_size": 256, "num_minibatches": 4,
+                         "unroll_length": 20}, BEST_TASK),
+}
+TASK_KEYS = ("reward", "action_cost")  # --peer-set keys that change the task, not brax
+PEER_METHODS = [*PEER_VARIANTS, "sb3-td3-her"]
 ALL_METHODS = LAPJAX_METHODS + PEER_METHODS
 
 #: The paper's reported values (Yu et al. 2019, Sect. 5 and Figs. 14-17), read off its
@@ -121,6 +145,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="env steps per seed of the paper methods (paper: 2000 x 600 = 1.2M)")
     p.add_argument("--budget-of", action="append", default=[], metavar="METHOD=STEPS",
                    help="env-step budget of one method (repeatable), e.g. fast=400000")
+    p.add_argument("--peer-set", action="append", default=[], metavar="METHOD:KEY=VALUE",
+                   help="a brax peer's keyword (e.g. sac-utd-1:learning_rate=1e-3) or its "
+                        "task (reward=log, action_cost=0.05), repeatable; recorded in the "
+                        "method's settings, so a result with other values is rerun")
     p.add_argument("--smoke", action="store_true", help="every method at a tiny budget (tests)")
     p.add_argument("--out", default="runs/bench-sample-efficiency", help="output directory")
     p.add_argument("--no-plot", action="store_true")
@@ -240,53 +268,78 @@ def _jsonable(s: dict) -> dict:
 # --------------------------------------------------------------------------- peers
 
 
+def peers_owned() -> frozenset:
+    """brax ``train`` keywords that train_peer sets itself (not a ``--peer-set`` key)."""
+    from lapjax.bench import peers
+
+    return peers._OWNED
+
+
 PEER_SMOKE = {"sac": {"hidden": (32, 32), "num_envs": 4, "batch_size": 32},
               "ppo": {"hidden": (32, 32), "num_envs": 16, "unroll_length": 8,
                       "batch_size": 8, "num_minibatches": 2},
               "sb3-td3-her": {"net_arch": [32, 32], "batch_size": 32, "learning_starts": 700}}
 
 
-def peer_settings(method: str, *, total_steps: int, eval_every: int, smoke: bool) -> dict:
+def peer_config(method: str, *, smoke: bool, overrides: dict | None = None
+                ) -> tuple[str, dict, dict]:
+    """A brax peer's trainer, keywords (over :mod:`lapjax.bench.peers`' defaults) and task:
+    its variant's, then the smoke sizes, then ``overrides`` (``--peer-set``; the keys
+    ``reward`` and ``action_cost`` change the task)."""
+    trainer, hp, task = PEER_VARIANTS[method]
+    hp, task = dict(hp), {"action_cost": 0.0, **task}
+    if smoke:
+        hp.update(PEER_SMOKE[trainer])
+    for k, v in (overrides or {}).items():
+        (task if k in TASK_KEYS else hp)[k] = v
+    return trainer, hp, task
+
+
+def peer_settings(method: str, *, total_steps: int, eval_every: int, smoke: bool,
+                  overrides: dict | None = None) -> dict:
     """The settings a peer method runs with now, as its result file records them: brax's
     keywords (:func:`lapjax.bench.peers.train_peer`'s ``hparams``), the budget, the
-    descriptor and the reward; a stored result is reused only if they are equal."""
+    descriptor, the reward and a nonzero action cost; a stored result is reused only if
+    they are equal."""
     from lapjax.bench import peers, sb3_peer
 
     if method == "sb3-td3-her":
         return json.loads(json.dumps({"total_steps": total_steps, **sb3_peer.settings_of(
             PEER_SMOKE[method] if smoke else None)}))
-    hp, hidden = peers._peer_hparams(method, PEER_SMOKE[method] if smoke else None, None,
-                                     total_steps)
+    trainer, hp, task = peer_config(method, smoke=smoke, overrides=overrides)
+    hp, hidden = peers._peer_hparams(trainer, hp, None, total_steps)
     brax_kw = {k: (list(v) if isinstance(v, tuple) else v) for k, v in hp.items()}
     brax_kw.update(hidden=list(hidden), num_evals=max(1, -(-total_steps // eval_every)) + 1,
                    episode_length=600)
     plain = {k: v for k, v in brax_kw.items()
              if isinstance(v, (int, float, str, bool, tuple, list))}
-    return json.loads(json.dumps(_jsonable({"total_steps": total_steps, **plain,
-                                            "descriptor": PEER_TASK["descriptor"],
-                                            "reward": PEER_TASK["reward"]})))
-
-
-#: the task the peers learn (train_peer's defaults): lapjax's descriptor, the paper's reward
-PEER_TASK = {"descriptor": "fine", "reward": "paper"}
+    rec = {"total_steps": total_steps, **plain, "descriptor": task["descriptor"],
+           "reward": task["reward"]}
+    if task.get("action_cost", 0.0):  # absent at 0, as in the files written before it
+        rec["action_cost"] = task["action_cost"]
+    if trainer != method:
+        rec["trainer"] = trainer
+    return json.loads(json.dumps(_jsonable(rec)))
 
 
 def run_peer(method: str, *, seeds: int, eval_every: int, eval_n: int, lesion_seed: int,
-             total_steps: int, smoke: bool, seed_offset: int = 0, log=None) -> dict:
+             total_steps: int, smoke: bool, seed_offset: int = 0, log=None,
+             overrides: dict | None = None) -> dict:
     """brax's trainer, one seed after another (:func:`lapjax.bench.peers.train_peer`),
     seeds ``seed_offset .. seed_offset + seeds - 1``."""
     from lapjax.bench import peers, sb3_peer
 
     curves, params, compile_s = {}, None, []
-    smoke_hp = PEER_SMOKE[method] if smoke else None
     for seed in range(seed_offset, seed_offset + seeds):
         if method == "sb3-td3-her":
             res = sb3_peer.train_sb3(seed=seed, total_steps=total_steps, eval_every=eval_every,
-                                     lesion_seed=lesion_seed, eval_n=eval_n, hparams=smoke_hp)
+                                     lesion_seed=lesion_seed, eval_n=eval_n,
+                                     hparams=PEER_SMOKE[method] if smoke else None)
         else:
-            res = peers.train_peer(method, seed=seed, total_steps=total_steps,
+            trainer, hp, task = peer_config(method, smoke=smoke, overrides=overrides)
+            res = peers.train_peer(trainer, seed=seed, total_steps=total_steps,
                                    eval_every=eval_every, lesion_seed=lesion_seed,
-                                   eval_n=eval_n, hparams=smoke_hp, **PEER_TASK)
+                                   eval_n=eval_n, hparams=hp, **task)
         # time of an evaluation point = seconds since the call started minus all of the
         # call's compilation (brax compiles during its first epoch, before any point
         # past step 0), so it is run time like the lapjax methods' wall_s
@@ -300,7 +353,7 @@ def run_peer(method: str, *, seeds: int, eval_every: int, eval_n: int, lesion_se
                 f"{res['curve'][-1]['success_rate']:.3f} ({res.get('wall_s', math.nan):.0f} s)")
     return {"method": method,
             "settings": peer_settings(method, total_steps=total_steps, eval_every=eval_every,
-                                      smoke=smoke),
+                                      smoke=smoke, overrides=overrides),
             "params": params, "compile_s": sum(compile_s) / max(len(compile_s), 1),
             "curves": curves, "episodes": [],
             "wall_note": "brax runs seeds one after another: wall_s is per seed"}
@@ -501,6 +554,18 @@ def _parse(args) -> tuple[list[str], dict, str | None]:
     if not 0 <= args.seed_offset <= settings_table.SEED_MAX - args.seeds + 1:
         raise InputError(f"--seed-offset: got {args.seed_offset}, allowed 0.."
                          f"{settings_table.SEED_MAX - args.seeds + 1} with --seeds {args.seeds}")
+    args.peer_overrides = {}
+    for item in args.peer_set:
+        m, _, kv = item.partition(":")
+        k, eq, v = kv.partition("=")
+        if m not in PEER_VARIANTS or not eq or not k.strip() or not v.strip():
+            raise InputError(f"--peer-set: got {item!r}, allowed METHOD:KEY=VALUE with METHOD "
+                             f"in {', '.join(PEER_VARIANTS)}")
+        k = k.strip()
+        if k in peers_owned() or k == "descriptor":
+            raise InputError(f"--peer-set: got {item!r}, allowed keys other than "
+                             f"{', '.join(sorted(peers_owned() | {'descriptor'}))}")
+        args.peer_overrides.setdefault(m, {})[k] = presets.parse_value(v)
     budgets = {}
     for item in args.budget_of:
         m, _, v = item.partition("=")
@@ -542,7 +607,7 @@ def run(args) -> int:
         # the settings file the method's run writes (JSON round trip)
         if m in PEER_METHODS:
             wanted = peer_settings(m, total_steps=budget, eval_every=args.eval_every,
-                                   smoke=args.smoke)
+                                   smoke=args.smoke, overrides=args.peer_overrides.get(m))
         else:
             s = presets.apply_overrides(s, {"total_steps": budget})
             wanted = json.loads(json.dumps(_jsonable(run_settings(
@@ -566,7 +631,8 @@ def run(args) -> int:
         if m in PEER_METHODS:
             res = run_peer(m, seeds=args.seeds, eval_every=args.eval_every, eval_n=args.eval_n,
                            lesion_seed=args.lesion_seed, total_steps=budget, smoke=args.smoke,
-                           seed_offset=args.seed_offset, log=log)
+                           seed_offset=args.seed_offset, log=log,
+                           overrides=args.peer_overrides.get(m))
         else:
             res = run_lapjax(m, s, seeds=args.seeds, eval_every=args.eval_every,
                              eval_n=args.eval_n, lesion_seed=args.lesion_seed,
