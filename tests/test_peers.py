@@ -160,3 +160,40 @@ def test_train_peer_rejects_bad_input():
     with pytest.raises(InputError):
         train_peer("sac", seed=0, total_steps=10, eval_every=10, lesion_seed=0, eval_n=1,
                    hparams={"seed": 3})
+
+
+def test_train_peer_trains_and_evaluates_with_the_action_cost(monkeypatch):
+    """``action_cost`` reaches the env brax trains on (its reward pays -cost * mean(a^2))
+    and the one lapjax evaluates on; a negative cost is refused in one line."""
+    import jax.numpy as jnp
+
+    from lapjax.bench import peers
+    from lapjax.errors import InputError
+
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def capture(module, evaluator_cls, train_kw, kw):
+        seen["env"] = kw["environment"]
+        raise Stop
+
+    monkeypatch.setattr(peers, "_run_patched", capture)
+    with pytest.raises(Stop):
+        peers.train_peer("sac", seed=0, total_steps=1000, eval_every=1000, lesion_seed=0,
+                         eval_n=4, reward="log", action_cost=0.05, hparams={"hidden": (8,)})
+    env = seen["env"]
+    assert env.reward_name == "log" and float(env.params.action_cost) == pytest.approx(0.05)
+    # the reward difference of the same step with and without the cost: -0.05 * mean(a^2)
+    import jax
+
+    s0 = env.reset(jax.random.PRNGKey(3))
+    a = jnp.array([0.5, -1.0, 0.25])
+    free = type(env)(descriptor="fine", reward="log", episode_length=None)
+    r_cost = float(env.step(s0, a).reward)
+    r_free = float(free.step(s0, a).reward)
+    assert r_cost - r_free == pytest.approx(-0.05 * float(jnp.mean(a * a)), abs=1e-6)
+    with pytest.raises(InputError, match="action_cost"):
+        peers.train_peer("sac", seed=0, total_steps=1000, eval_every=1000, lesion_seed=0,
+                         eval_n=4, action_cost=-1.0)
