@@ -388,12 +388,14 @@ def test_peer_variants_train_brax_with_their_keywords_and_task(tmp_path, monkeyp
                 total_steps=2000, smoke=False)
     (hp, _, reward, cost), = seen.values()
     assert (hp["grad_updates_per_step"], reward, cost) == (16, "paper", 0.0)
+    assert hp["learning_rate"] == se.PEER_VARIANTS["sac-utd-1"][1]["learning_rate"]
     # the plain peers record what they did before the variants existed (no cost, no trainer)
     rec = se.peer_settings("sac", total_steps=2000, eval_every=1000, smoke=False)
     assert "action_cost" not in rec and "trainer" not in rec and rec["reward"] == "paper"
     # ppo-1024: brax's PPO needs batch_size * num_minibatches divisible by num_envs
-    _, hp, _ = se.peer_config("ppo-1024", smoke=False)
-    assert hp["num_envs"] == 1024 and hp["batch_size"] * hp["num_minibatches"] % 1024 == 0
+    for m, n in (("ppo-256", 256), ("ppo-1024", 1024)):
+        _, hp, _ = se.peer_config(m, smoke=False)
+        assert hp["num_envs"] == n and hp["batch_size"] * hp["num_minibatches"] % n == 0
 
 
 def test_peer_set_changes_one_peer_and_its_recorded_settings(tmp_path, monkeypatch):
@@ -416,11 +418,11 @@ def test_peer_set_changes_one_peer_and_its_recorded_settings(tmp_path, monkeypat
     base = ["--out", str(tmp_path), "--no-plot", "--smoke", "--seeds", "1",
             "--methods", "sac-utd-1"]
     assert se.run(p.parse_args(base)) == 0
-    assert seen == [(None, 32, "log", 0.05)]  # smoke batch; brax's default lr (not set)
-    tuned = base + ["--peer-set", "sac-utd-1:learning_rate=1e-3",
+    assert seen == [(1e-3, 32, "log", 0.05)]  # the variant's lr, the smoke batch
+    tuned = base + ["--peer-set", "sac-utd-1:learning_rate=3e-4",
                     "--peer-set", "sac-utd-1:batch_size=64", "--peer-set", "sac-utd-1:reward=paper"]
     assert se.run(p.parse_args(tuned)) == 0
-    assert seen[-1] == (1e-3, 64, "paper", 0.05), "other settings: run again with them"
+    assert seen[-1] == (3e-4, 64, "paper", 0.05), "other settings: run again with them"
     rec = json.loads((tmp_path / "sac-utd-1.json").read_text())["settings"]
-    assert (rec["learning_rate"], rec["batch_size"], rec["reward"]) == (1e-3, 64, "paper")
+    assert (rec["learning_rate"], rec["batch_size"], rec["reward"]) == (3e-4, 64, "paper")
     assert se.run(p.parse_args(tuned)) == 0 and len(seen) == 2, "same settings: reused"

@@ -98,13 +98,21 @@ BEST_TASK = {"descriptor": "fine", "reward": "log", "action_cost": 0.05}
 PEER_VARIANTS: dict[str, tuple[str, dict, dict]] = {
     "sac": ("sac", {}, PEER_TASK),
     "ppo": ("ppo", {}, PEER_TASK),
-    # 16 envs x 16 (32) updates per vector step: update-to-data 1 (2), as efficient's rows
-    "sac-utd-1": ("sac", {"grad_updates_per_step": 16}, BEST_TASK),
-    "sac-utd-2": ("sac", {"grad_updates_per_step": 32}, BEST_TASK),
-    "sac-utd-1-paper": ("sac", {"grad_updates_per_step": 16}, PEER_TASK),
-    # the env count PPO is made for; 256 x 20 x 4 = 20,480 env steps per PPO iteration
+    # 16 envs x 16 (32) updates per vector step: update-to-data 1 (2), as efficient's rows;
+    # learning rate and batch tuned for sac-utd-1 on dev seed 0 / lesion seed 0 at 30k env
+    # steps over {3e-4, 1e-3} x {256, 512} (docs/results/peers_tuning.md); sac-utd-2 and
+    # sac-utd-1-paper take sac-utd-1's values
+    "sac-utd-1": ("sac", {"grad_updates_per_step": 16, "learning_rate": 1e-3}, BEST_TASK),
+    "sac-utd-2": ("sac", {"grad_updates_per_step": 32, "learning_rate": 1e-3}, BEST_TASK),
+    "sac-utd-1-paper": ("sac", {"grad_updates_per_step": 16, "learning_rate": 1e-3},
+                        PEER_TASK),
+    # the env counts PPO is made for: 256 (1,024) envs, 5,120 (20,480) env steps per PPO
+    # iteration; learning rate tuned over {3e-4, 1e-3} x {256, 1024} envs on dev seed 0 /
+    # lesion seed 0 at 1M env steps (docs/results/peers_tuning.md)
+    "ppo-256": ("ppo", {"num_envs": 256, "batch_size": 64, "num_minibatches": 4,
+                        "unroll_length": 20, "learning_rate": 1e-3}, BEST_TASK),
     "ppo-1024": ("ppo", {"num_envs": 1024, "batch_size": 256, "num_minibatches": 4,
-                         "unroll_length": 20}, BEST_TASK),
+                         "unroll_length": 20, "learning_rate": 1e-3}, BEST_TASK),
 }
 TASK_KEYS = ("reward", "action_cost")  # --peer-set keys that change the task, not brax
 PEER_METHODS = [*PEER_VARIANTS, "sb3-td3-her"]

@@ -1,0 +1,128 @@
+"""One table and one figure from several ``lapjax bench sample-efficiency`` result directories.
+
+The held-out runs of the methods have their own seed counts and budgets (a peer may run
+5 seeds where its CPU cost forces it), so each is its own benchmark invocation and
+directory; this script puts their ``results.json`` and ``curves.csv`` side by side:
+
+    python benchmarks/heldout_table.py docs/results/heldout_efficient docs/results/heldout_peers \
+        --png docs/img/heldout_methods.png
+
+The table: per method, seeds, env steps / updates / run seconds to 90 % and 95 % (median
+over seeds, censored seeds kept as "n.r."; how many reached), compile seconds, and the
+median success over seeds at 20k, 30k, 50k, 100k and 1M env steps (the evaluation nearest to
+each, within 5 %; "–" where the method has none there). The figure: success vs env steps
+(log scale), median over seeds with a min..max band.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+from pathlib import Path
+
+AT = (20_000, 30_000, 50_000, 100_000, 1_000_000)  # 25k lies between evaluations
+
+
+def _k(x) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "n.r."
+    if x >= 1e6:
+        return f"{x / 1e6:g}M"
+    return f"{x / 1e3:,.0f}k" if x >= 1000 else f"{x:,.0f}"
+
+
+def _s(x) -> str:
+    return "n.r." if x is None else f"{x:,.0f}"
+
+
+def load(dirs: list[Path]) -> tuple[list[dict], dict]:
+    rows, curves = [], {}
+    for d in dirs:
+        rep = json.loads((d / "results.json").read_text())
+        for m in rep["methods"]:
+            rows.append({**m, "protocol": rep["protocol"]})
+        with open(d / "curves.csv") as fh:
+            for r in csv.DictReader(fh):
+                curves.setdefault(r["method"], {}).setdefault(int(r["seed"]), []).append(
+                    (float(r["env_steps"]), float(r["success_rate"])))
+    return rows, curves
+
+
+def success_at(cur: dict, x: float) -> float | None:
+    vals = []
+    for pts in cur.values():
+        near = min(pts, key=lambda p: abs(p[0] - x))
+        if abs(near[0] - x) > 0.05 * x:
+            return None
+        vals.append(near[1])
+    vals.sort()
+    n = len(vals)
+    return vals[n // 2] if n % 2 else 0.5 * (vals[n // 2 - 1] + vals[n // 2])
+
+
+def table(rows: list[dict], curves: dict) -> str:
+    head = ("| method | seeds | env steps to 90 %: median [95 % CI] (reached) | to 95 % "
+            "(reached) | updates to 95 % | run s to 95 % | compile s | "
+            + " | ".join(f"success at {_k(x)}" for x in AT) + " | ÷ IK at the end |")
+    out = [head, "|" + "---|" * (8 + len(AT))]
+    for r in rows:
+        e90, e95 = r["env_steps_to_90"], r["env_steps_to_95"]
+        ci = e90.get("median_ci") or [None, None]
+        succ = [success_at(curves[r["method"]], x) for x in AT]
+        out.append(
+            f"| `{r['method']}` | {r['seeds']} (from {r['protocol'].get('seed_offset', 0)}) | "
+            f"{_k(e90['median'])} [{_k(ci[0])}, {_k(ci[1])}] ({e90['reached']}/{e90['seeds']}) | "
+            f"{_k(e95['median'])} ({e95['reached']}/{e95['seeds']}) | "
+            f"{_s(r['updates_to_95']['median'])} | {_s(r['wall_s_to_95']['median'])} | "
+            f"{r['compile_s']:.0f} | "
+            + " | ".join("–" if v is None else f"{100 * v:.1f} %" for v in succ)
+            + f" | {r['final_median_ratio_to_min']['median']:.2f} |")
+    return "\n".join(out)
+
+
+def plot(curves: dict, png: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(8, 5))
+    for method, cur in curves.items():
+        pts = list(cur.values())
+        n = min(len(p) for p in pts)
+        x = np.array([p[0] for p in pts[0][:n]])
+        y = np.array([[q[1] for q in p[:n]] for p in pts])
+        keep = x > 0
+        line, = ax.plot(x[keep], np.median(y, 0)[keep], marker="o", ms=3,
+                        label=f"{method} ({len(pts)} seeds)")
+        ax.fill_between(x[keep], y.min(0)[keep], y.max(0)[keep], color=line.get_color(),
+                        alpha=0.15)
+    ax.axhline(0.95, color="k", lw=0.8, ls="--")
+    ax.set_xscale("log")
+    ax.set_xlabel("env steps (summed over parallel envs, warm-up included)")
+    ax.set_ylabel("evaluation success (deterministic policy)")
+    ax.set_title("held-out seeds, lesion seed 1: median over seeds, band = min..max")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("dirs", nargs="+", type=Path)
+    p.add_argument("--png", type=Path, default=None)
+    a = p.parse_args(argv)
+    rows, curves = load(a.dirs)
+    print(table(rows, curves))
+    if a.png:
+        plot(curves, a.png)
+        print(f"-> {a.png}")
+
+
+if __name__ == "__main__":
+    main()
