@@ -11,7 +11,9 @@ The table: per method, seeds, env steps / updates / run seconds to 90 % and 95 %
 over seeds, censored seeds kept as "n.r."; how many reached), compile seconds, and the
 median success over seeds at 20k, 30k, 50k, 100k and 1M env steps (the evaluation nearest to
 each, within 5 %; "–" where the method has none there). The figure: success vs env steps
-(log scale), median over seeds with a min..max band.
+(log scale), median over seeds with a min..max band. Below the table: the probability
+of improvement of every pair of methods at every checkpoint both evaluated (success,
+stratified-bootstrap 95 % CI).
 """
 
 from __future__ import annotations
@@ -51,15 +53,54 @@ def load(dirs: list[Path]) -> tuple[list[dict], dict]:
 
 
 def success_at(cur: dict, x: float) -> float | None:
+    """The median over seeds of :func:`per_seed_at`."""
+    vals = per_seed_at(cur, x)
+    if vals is None:
+        return None
+    vals = sorted(vals)
+    n = len(vals)
+    return vals[n // 2] if n % 2 else 0.5 * (vals[n // 2 - 1] + vals[n // 2])
+
+
+def per_seed_at(cur: dict, x: float) -> list[float] | None:
+    """Each seed's success at the evaluation nearest to ``x`` (within 5 %), else None."""
     vals = []
     for pts in cur.values():
         near = min(pts, key=lambda p: abs(p[0] - x))
         if abs(near[0] - x) > 0.05 * x:
             return None
         vals.append(near[1])
-    vals.sort()
-    n = len(vals)
-    return vals[n // 2] if n % 2 else 0.5 * (vals[n // 2 - 1] + vals[n // 2])
+    return vals
+
+
+def improvements(curves: dict, at=AT) -> list[dict]:
+    """Probability of improvement (success, Agarwal et al. 2021) of every pair of methods
+    at every checkpoint both have, with its stratified-bootstrap 95 % CI; ``separated``
+    when the CI excludes 1/2."""
+    from lapjax.report.stats import probability_of_improvement, probability_of_improvement_ci
+
+    names, out = list(curves), []
+    for x in at:
+        for i, a in enumerate(names):
+            for b in names[i + 1:]:
+                va, vb = per_seed_at(curves[a], x), per_seed_at(curves[b], x)
+                if va is None or vb is None:
+                    continue
+                lo, hi = probability_of_improvement_ci(va, vb)
+                out.append({"env_steps": x, "a": a, "b": b, "seeds": (len(va), len(vb)),
+                            "p": probability_of_improvement(va, vb), "ci": (lo, hi),
+                            "separated": not (lo <= 0.5 <= hi)})
+    return out
+
+
+def improvement_table(rows: list[dict]) -> str:
+    out = ["| env steps | P(A > B): A vs B | seeds | P [95 % CI] | separated |",
+           "|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {_k(r['env_steps'])} | `{r['a']}` vs `{r['b']}` | {r['seeds'][0]} / "
+                   f"{r['seeds'][1]} | {r['p']:.2f} [{r['ci'][0]:.2f}, {r['ci'][1]:.2f}] | "
+                   f"{'yes' if r['separated'] else 'no'} |")
+    return "\n".join(out)
 
 
 def table(rows: list[dict], curves: dict) -> str:
@@ -119,6 +160,8 @@ def main(argv=None) -> None:
     a = p.parse_args(argv)
     rows, curves = load(a.dirs)
     print(table(rows, curves))
+    print()
+    print(improvement_table(improvements(curves)))
     if a.png:
         plot(curves, a.png)
         print(f"-> {a.png}")

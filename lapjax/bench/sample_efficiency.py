@@ -107,10 +107,12 @@ PEER_VARIANTS: dict[str, tuple[str, dict, dict]] = {
     "sac-utd-1-paper": ("sac", {"grad_updates_per_step": 16, "learning_rate": 1e-3},
                         PEER_TASK),
     # the env counts PPO is made for: 256 (1,024) envs, 5,120 (20,480) env steps per PPO
-    # iteration; learning rate tuned over {3e-4, 1e-3} x {256, 1024} envs on dev seed 0 /
-    # lesion seed 0 at 1M env steps (docs/results/peers_tuning.md)
+    # iteration; learning rate tuned over {3e-4, 1e-3} x {256, 1024} envs, then 3e-3 and
+    # 8 updates per batch at 256 envs, on dev seed 0 / lesion seed 0 at 1M env steps
+    # (docs/results/peers_tuning.md)
     "ppo-256": ("ppo", {"num_envs": 256, "batch_size": 64, "num_minibatches": 4,
-                        "unroll_length": 20, "learning_rate": 1e-3}, BEST_TASK),
+                        "unroll_length": 20, "learning_rate": 1e-3,
+                        "num_updates_per_batch": 8}, BEST_TASK),
     "ppo-1024": ("ppo", {"num_envs": 1024, "batch_size": 256, "num_minibatches": 4,
                          "unroll_length": 20, "learning_rate": 1e-3}, BEST_TASK),
 }

@@ -1,0 +1,65 @@
+"""``benchmarks/heldout_table.py``: result directories side by side, success at
+checkpoints (nearest evaluation within 5 %), and the probability of improvement between
+methods against a direct count over seed pairs."""
+
+import csv
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).parents[1]
+
+
+def _mod():
+    spec = importlib.util.spec_from_file_location("heldout_table",
+                                                  ROOT / "benchmarks" / "heldout_table.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _write(d: Path, method: str, curves: dict) -> None:
+    """A minimal result directory as lapjax bench sample-efficiency writes it."""
+    d.mkdir()
+    reach = {"per_seed": [None] * len(curves), "reached": 0, "seeds": len(curves),
+             "median": None, "median_ci": [None, None]}
+    row = {"method": method, "seeds": len(curves), "compile_s": 1.0,
+           "env_steps_to_90": reach, "env_steps_to_95": reach,
+           "updates_to_95": {"median": None}, "wall_s_to_95": {"median": None},
+           "final_median_ratio_to_min": {"median": 1.0}}
+    (d / "results.json").write_text(json.dumps({"protocol": {"seed_offset": 100},
+                                                "methods": [row]}))
+    with open(d / "curves.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["method", "seed", "env_steps", "success_rate"])
+        for seed, pts in curves.items():
+            for x, y in pts:
+                w.writerow([method, seed, x, y])
+
+
+def test_checkpoints_and_probability_of_improvement(tmp_path):
+    ht = _mod()
+    a = {100: [(10_000, 0.5), (20_000, 0.9)], 101: [(10_000, 0.6), (20_000, 0.8)],
+         102: [(10_000, 0.7), (20_000, 0.95)]}
+    # brax-like evaluation points: 20,704 is within 5 % of 20k, 11,376 is not of 10k
+    b = {100: [(11_376, 0.1), (20_704, 0.8)], 101: [(11_376, 0.2), (20_704, 0.7)]}
+    _write(tmp_path / "a", "A", a)
+    _write(tmp_path / "b", "B", b)
+    rows, curves = ht.load([tmp_path / "a", tmp_path / "b"])
+    assert [r["method"] for r in rows] == ["A", "B"]
+    assert ht.per_seed_at(curves["B"], 20_000) == [0.8, 0.7]
+    assert ht.per_seed_at(curves["B"], 10_000) is None
+    assert ht.success_at(curves["A"], 20_000) == 0.9  # median of 0.9, 0.8, 0.95
+    assert ht.success_at(curves["B"], 20_000) == pytest.approx(0.75)
+    imp = ht.improvements(curves, at=(10_000, 20_000))
+    assert [(r["env_steps"], r["a"], r["b"]) for r in imp] == [(20_000, "A", "B")]
+    # direct count over the 3 x 2 pairs: A's 0.9, 0.8, 0.95 against B's 0.8, 0.7
+    # 0.9 > both (2), 0.8 ties 0.8 and beats 0.7 (1.5), 0.95 > both (2): 5.5 / 6
+    assert imp[0]["p"] == pytest.approx(5.5 / 6)
+    lo, hi = imp[0]["ci"]
+    assert lo <= imp[0]["p"] <= hi and imp[0]["separated"] == (not lo <= 0.5 <= hi)
+    text = ht.table(rows, curves)
+    assert "| `A` | 3 (from 100) |" in text and "90.0 %" in text and "75.0 %" in text
+    assert "5.5" not in ht.improvement_table(imp) and "0.92" in ht.improvement_table(imp)
