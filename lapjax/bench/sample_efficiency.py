@@ -51,8 +51,8 @@ Methods (``--methods``, comma-separated; default all):
 
 Output (``--out DIR``, default ``runs/bench-sample-efficiency``): ``METHOD.json`` per
 method (written when it finishes; a rerun skips finished methods with the same
-protocol and, for lapjax's methods, the same settings, so an interrupted benchmark loses
-at most the method it was running),
+protocol and the same settings, a lapjax preset's or a peer's, so an interrupted
+benchmark loses at most the method it was running),
 ``curves.csv`` (one row per method x seed x evaluation), ``episodes.csv`` (training
 episodes of the lapjax methods), ``results.json``, ``efficiency.png`` (success vs env
 steps, median over seeds with a min-max band) and ``paper_figure.png`` (total reward
