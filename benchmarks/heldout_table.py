@@ -21,18 +21,16 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 from pathlib import Path
 
 AT = (20_000, 30_000, 50_000, 100_000, 1_000_000)  # 25k lies between evaluations
 
 
 def _k(x) -> str:
-    if x is None or (isinstance(x, float) and math.isnan(x)):
-        return "n.r."
-    if x >= 1e6:
-        return f"{x / 1e6:g}M"
-    return f"{x / 1e3:,.0f}k" if x >= 1000 else f"{x:,.0f}"
+    """Env steps as the benchmark's table writes them ("n.r." when not reached), 1M up as M."""
+    from lapjax.bench.sample_efficiency import _fmt_steps
+
+    return f"{x / 1e6:g}M" if x is not None and x >= 1e6 else _fmt_steps(x)
 
 
 def _s(x) -> str:
@@ -54,12 +52,10 @@ def load(dirs: list[Path]) -> tuple[list[dict], dict]:
 
 def success_at(cur: dict, x: float) -> float | None:
     """The median over seeds of :func:`per_seed_at`."""
+    from lapjax.report.stats import median
+
     vals = per_seed_at(cur, x)
-    if vals is None:
-        return None
-    vals = sorted(vals)
-    n = len(vals)
-    return vals[n // 2] if n % 2 else 0.5 * (vals[n // 2 - 1] + vals[n // 2])
+    return None if vals is None else median(vals)
 
 
 def per_seed_at(cur: dict, x: float) -> list[float] | None:

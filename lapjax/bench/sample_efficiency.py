@@ -278,13 +278,6 @@ def _jsonable(s: dict) -> dict:
 # --------------------------------------------------------------------------- peers
 
 
-def peers_owned() -> frozenset:
-    """brax ``train`` keywords that train_peer sets itself (not a ``--peer-set`` key)."""
-    from lapjax.bench import peers
-
-    return peers._OWNED
-
-
 PEER_SMOKE = {"sac": {"hidden": (32, 32), "num_envs": 4, "batch_size": 32},
               "ppo": {"hidden": (32, 32), "num_envs": 16, "unroll_length": 8,
                       "batch_size": 8, "num_minibatches": 2},
@@ -340,13 +333,14 @@ def run_peer(method: str, *, seeds: int, eval_every: int, eval_n: int, lesion_se
     from lapjax.bench import peers, sb3_peer
 
     curves, params, compile_s = {}, None, []
+    if method != "sb3-td3-her":
+        trainer, hp, task = peer_config(method, smoke=smoke, overrides=overrides)
     for seed in range(seed_offset, seed_offset + seeds):
         if method == "sb3-td3-her":
             res = sb3_peer.train_sb3(seed=seed, total_steps=total_steps, eval_every=eval_every,
                                      lesion_seed=lesion_seed, eval_n=eval_n,
                                      hparams=PEER_SMOKE[method] if smoke else None)
         else:
-            trainer, hp, task = peer_config(method, smoke=smoke, overrides=overrides)
             res = peers.train_peer(trainer, seed=seed, total_steps=total_steps,
                                    eval_every=eval_every, lesion_seed=lesion_seed,
                                    eval_n=eval_n, hparams=hp, **task)
@@ -566,15 +560,18 @@ def _parse(args) -> tuple[list[str], dict, str | None]:
                          f"{settings_table.SEED_MAX - args.seeds + 1} with --seeds {args.seeds}")
     args.peer_overrides = {}
     for item in args.peer_set:
+        from lapjax.bench import peers
+
         m, _, kv = item.partition(":")
         k, eq, v = kv.partition("=")
         if m not in PEER_VARIANTS or not eq or not k.strip() or not v.strip():
             raise InputError(f"--peer-set: got {item!r}, allowed METHOD:KEY=VALUE with METHOD "
                              f"in {', '.join(PEER_VARIANTS)}")
         k = k.strip()
-        if k in peers_owned() or k == "descriptor":
+        refused = peers._OWNED | {"descriptor"}  # brax keywords train_peer sets itself
+        if k in refused:
             raise InputError(f"--peer-set: got {item!r}, allowed keys other than "
-                             f"{', '.join(sorted(peers_owned() | {'descriptor'}))}")
+                             f"{', '.join(sorted(refused))}")
         args.peer_overrides.setdefault(m, {})[k] = presets.parse_value(v)
     budgets = {}
     for item in args.budget_of:
