@@ -69,7 +69,7 @@ def _commands(small: bool, out: Path, sl: dict) -> dict:
             "learner_efficient": ["bench", "learner", "--networks", "efficient", "--small",
                                   "--seeds", "1", "--iters", "2", "--json"]
             + lim("learner_efficient"),
-            # 2048 steps in 2 chunks of 1024 (64 steps of 16 envs): one chunk program
+            # 2048 steps in 2 chunks of 1024 (16 steps of 64 envs): one chunk program
             "fast_to_95": ["bench", "sample-efficiency", "--methods", "fast", "--smoke", "--seeds",
                            "1", "--eval-every", "1024", "--budget-of", "fast=2048", "--eval-n", "8",
                            "--out",
@@ -85,7 +85,7 @@ def _commands(small: bool, out: Path, sl: dict) -> dict:
         "learner_efficient": ["bench", "learner", "--networks", "efficient", "--json"]
         + lim("learner_efficient"),
         "fast_to_95": ["bench", "sample-efficiency", "--methods", "fast", "--seeds", "4",
-                       "--eval-every", "50000", "--out", str(out / "fast_to_95"), "--no-plot",
+                       "--eval-every", "200000", "--out", str(out / "fast_to_95"), "--no-plot",
                        "--json"],
         "sweep": ["bench", "sweep", "--json"] + lim("sweep"),
     }

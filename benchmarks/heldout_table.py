@@ -8,7 +8,8 @@ directory; this script puts their ``results.json`` and ``curves.csv`` side by si
         --png docs/img/heldout_methods.png
 
 The table: per method, seeds, env steps / updates / run seconds to 90 % and 95 % (median
-over seeds, censored seeds kept as "n.r."; how many reached), compile seconds, and the
+over seeds, censored seeds kept as "n.r."; how many reached; the seconds of a lapjax
+method are its vmapped seeds' together, a brax peer's one seed's), compile seconds, and the
 median success over seeds at 20k, 30k, 50k, 100k and 1M env steps (the evaluation nearest to
 each, within 5 %; "–" where the method has none there). The figure: success vs env steps
 (log scale), median over seeds with a min..max band. Below the table: the probability
@@ -99,6 +100,15 @@ def improvement_table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
+def _timed(row: dict) -> str:
+    """What a method's run seconds are the time of: the lapjax methods train their seeds
+    vmapped in one program (the time of all of them together), the peers one seed after
+    another (the time of one)."""
+    from lapjax.bench.sample_efficiency import PEER_METHODS
+
+    return "per seed" if row["method"] in PEER_METHODS else f"{row['seeds']} seeds together"
+
+
 def table(rows: list[dict], curves: dict) -> str:
     head = ("| method | seeds | env steps to 90 %: median [95 % CI] (reached) | to 95 % "
             "(reached) | updates to 95 % | run s to 95 % | compile s | "
@@ -112,7 +122,8 @@ def table(rows: list[dict], curves: dict) -> str:
             f"| `{r['method']}` | {r['seeds']} (from {r['protocol'].get('seed_offset', 0)}) | "
             f"{_k(e90['median'])} [{_k(ci[0])}, {_k(ci[1])}] ({e90['reached']}/{e90['seeds']}) | "
             f"{_k(e95['median'])} ({e95['reached']}/{e95['seeds']}) | "
-            f"{_s(r['updates_to_95']['median'])} | {_s(r['wall_s_to_95']['median'])} | "
+            f"{_s(r['updates_to_95']['median'])} | {_s(r['wall_s_to_95']['median'])} "
+            f"({_timed(r)}) | "
             f"{r['compile_s']:.0f} | "
             + " | ".join("–" if v is None else f"{100 * v:.1f} %" for v in succ)
             + f" | {r['final_median_ratio_to_min']['median']:.2f} |")

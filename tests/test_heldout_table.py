@@ -62,4 +62,6 @@ def test_checkpoints_and_probability_of_improvement(tmp_path):
     assert lo <= imp[0]["p"] <= hi and imp[0]["separated"] == (not lo <= 0.5 <= hi)
     text = ht.table(rows, curves)
     assert "| `A` | 3 (from 100) |" in text and "90.0 %" in text and "75.0 %" in text
+    assert "(3 seeds together)" in text and "(2 seeds together)" in text  # not peers
+    assert ht._timed({"method": "ppo-256", "seeds": 10}) == "per seed"
     assert "5.5" not in ht.improvement_table(imp) and "0.92" in ht.improvement_table(imp)

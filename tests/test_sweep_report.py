@@ -333,7 +333,7 @@ def test_seed_offsets_merge_into_one_setting_and_per_eval_columns_are_not_settin
 
 
 @pytest.mark.parametrize("name", ["lr_grid", "reward_shaping", "paper_descriptors", "reward_her",
-                                  "task_precision"])
+                                  "task_precision", "paper_descriptors_fast"])
 def test_shipped_sweep_files_load_and_their_headers_say_the_run_count(name):
     import re
     from pathlib import Path
@@ -354,6 +354,9 @@ def test_shipped_sweep_files_load_and_their_headers_say_the_run_count(name):
         assert spec.preset == "paper" and spec.seeds == 10
         assert spec.static["descriptor"] == ["joints", "paper20"]
         assert "2000 episodes x 600 steps = 1,200,000 env steps" in text
+    if name == "paper_descriptors_fast":  # the study notebooks/paper_figures.ipynb reads
+        assert spec.preset == "fast" and spec.seeds == 10
+        assert spec.static["descriptor"] == ["joints", "paper20", "fine"]
     if name == "reward_her":  # every reward, with and without relabelling, cost on/off
         from lapjax.train import presets
 

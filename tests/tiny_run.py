@@ -14,7 +14,8 @@ TINY = {"hidden": (16, 16), "action_layer": 0, "batch_norm": False, "init": "lec
         "td3": True, "policy_delay": 2, "exploration": "gaussian", "num_envs": 4,
         "batch_size": 16, "buffer_size": 2048, "replay": "ring", "warmup_steps": 32,
         "task_pool": 8, "total_steps": 480, "chunk_steps": 160, "seeds": 2, "eval_n": 16,
-        "eval_every": 320, "episode_length": 60}
+        "eval_every": 320, "episode_length": 60,
+        "gamma": 0.98}  # fast's until 2026-12-18: the golden files' runs keep it
 
 
 def tiny_settings(**kw) -> dict:

@@ -28,11 +28,11 @@ Methods (``--methods``, comma-separated; default all):
   + LayerNorm critics at an update-to-data ratio of 2, the ``"log"`` reward with a 0.05
   action cost); its ablations ``efficient-1-step`` (one-step returns),
   ``efficient-no-action-cost``, ``efficient-paper-reward``, ``efficient-no-layernorm``,
-  ``efficient-utd-1/16`` (fast's ratio) each change one thing; ``efficient-no-her``
+  ``efficient-utd-1/16`` (update-to-data 1/16) each change one thing; ``efficient-no-her``
   (uniform ring replay: no relabeling and, without episode order, one-step returns);
   ``efficient-1-step-utd-1`` / ``efficient-1-step-utd-4`` are the one-step preset at
   ratio 1 / 4;
-* ``fast`` -- the ``fast`` preset (its own 800k budget unless ``--budget-of``);
+* ``fast`` -- the ``fast`` preset (its own 2.4M budget unless ``--budget-of``);
 * ``paper-d2`` / ``paper-d1`` -- the paper's DDPG (docs/MODEL.md §7) with descriptor two
   (``paper20``) / one (``joints``), for ``--budget`` env steps per seed (the paper's
   2000 episodes are up to 1.2M: a GPU job);

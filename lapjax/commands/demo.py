@@ -1,4 +1,4 @@
-"""``lapjax demo``: the README's main job, on a small budget (400k env steps of the fast preset).
+"""``lapjax demo``: the README's main job: the ``fast`` preset's full budget (2.4M env steps).
 
 Plans the paper's example lesion (incision, base, entry angle), trains the ``fast``
 preset for ``--total-steps`` env steps, prints the evaluation success rate and
@@ -13,8 +13,9 @@ from pathlib import Path
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="runs/demo", help="run directory (default runs/demo)")
-    p.add_argument("--total-steps", type=int, default=400_000,
-                   help="training env steps (default 400000: about 5 min on a 2-core CPU)")
+    p.add_argument("--total-steps", type=int, default=2_400_000,
+                   help="training env steps (default 2400000, the fast preset's budget: about "
+                        "2 min on a 2-core CPU)")
     p.add_argument("--eval-n", type=int, default=1000, help="evaluation lesions")
     p.add_argument("--no-progress", action="store_true")
 

@@ -130,3 +130,27 @@ def seed_band(ax, x, per_seed, *, center: str = "mean", label: str | None = None
     else:
         ax.fill_between(x, y.min(0), y.max(0), color=line.get_color(), alpha=alpha, lw=0)
     return line
+
+
+def episode_bins(rows: list[dict], width: int, keys=("total_reward", "steps_to_target", "success"),
+                 by=("group", "run")) -> list[dict]:
+    """Per-episode rows of ``metrics.csv`` (:func:`read_table`) averaged over bins of
+    ``width`` consecutive training episodes of each run, so a study's per-episode curves can
+    be committed small.  One row per (``by``…, bin): the bin's first and last episode, its
+    episode count, the env steps at its last episode, and the mean of each of ``keys``.
+    A run's last bin holds the episodes left over (fewer than ``width``)."""
+    if width < 1:
+        raise ValueError(f"width: got {width}, allowed >= 1")
+    runs: dict[tuple, list[dict]] = {}
+    for r in rows:
+        runs.setdefault(tuple(r.get(k, "") for k in by), []).append(r)
+    out = []
+    for ident, eps in sorted(runs.items(), key=lambda kv: tuple(str(v) for v in kv[0])):
+        eps = sorted(eps, key=lambda r: r["episode"])
+        for start in range(0, len(eps), width):
+            b = eps[start:start + width]
+            out.append({**dict(zip(by, ident)), "first_episode": int(b[0]["episode"]),
+                        "last_episode": int(b[-1]["episode"]), "episodes": len(b),
+                        "env_steps": int(b[-1]["env_steps"]),
+                        **{k: float(np.mean([float(r[k]) for r in b])) for k in keys}})
+    return out

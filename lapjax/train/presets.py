@@ -9,10 +9,10 @@ Three presets (:data:`PRESETS`):
 
 * ``paper``: the paper's DDPG verbatim (docs/MODEL.md §7); budget 2000 episodes x 600 steps
   taken as its upper bound, 1.2M env steps per seed (episodes end early on success);
-* ``fast``: TD3, 256x256, 16 envs, Gaussian noise, the ``fine`` descriptor, 800k env
-  steps; the wall-time preset;
-* ``efficient``: ``fast``'s TD3 with hindsight relabeling (``replay = "her"``,
-  ``her_ratio`` 0.8, :mod:`lapjax.agents.her`), 3-step returns (``n_step`` 3), LayerNorm
+* ``fast``: TD3, 128x128, 64 envs with one update per vector step (update-to-data 1/64),
+  Gaussian noise, γ 0.95, the ``fine`` descriptor, 2.4M env steps; the wall-time preset;
+* ``efficient``: ``fast``'s TD3 at 16 envs and γ 0.98 with hindsight relabeling
+  (``replay = "her"``, ``her_ratio`` 0.8, :mod:`lapjax.agents.her`), 3-step returns (``n_step`` 3), LayerNorm
   critics, update-to-data ratio 2 (32 updates per vector step of 16 envs), 128x128, the
   Polyak-averaged actor evaluated (``eval_actor = "target"``), the ``"log"`` reward
   (:mod:`lapjax.env.rewards`) with an action cost (``env.action_cost`` 0.05), 100k env steps
@@ -37,14 +37,14 @@ PAPER: dict = settings.defaults()
 FAST: dict = {
     **PAPER,
     "descriptor": "fine",
-    "hidden": (256, 256),
+    "hidden": (128, 128),
     "action_layer": 0,
     "batch_norm": False,
     "init": "lecun",
     "td3": True,
     "policy_delay": 2,
     "exploration": "gaussian",
-    "num_envs": 16,
+    "num_envs": 64,  # fresh data per update: 64 envs x 1 update per vector step
     "batch_size": 256,
     "buffer_size": 200_000,
     "replay": "ring",
@@ -52,14 +52,14 @@ FAST: dict = {
     "update_every": 1,
     "warmup_steps": 5_000,
     "task_pool": 256,
-    "total_steps": 800_000,
-    "chunk_steps": 100_000,
+    "total_steps": 2_400_000,  # 37.5k updates
+    "chunk_steps": 400_000,
     "seeds": 1,
     "eval_every": 400_000,
     "actor_lr": 1e-3,
     "critic_lr": 1e-3,
     "tau": 0.005,
-    "gamma": 0.98,
+    "gamma": 0.95,
     "critic_l1": 0.0,
     "critic_l2": 0.0,
     "noise_std": 0.2,
@@ -67,6 +67,8 @@ FAST: dict = {
 
 EFFICIENT: dict = {
     **FAST,
+    "num_envs": 16,
+    "gamma": 0.98,
     "reward": "log",  # the paper reward on a log-distance scale (lapjax.env.rewards)
     "env.action_cost": 0.05,  # - 0.05 * mean(a^2) per step: damps the +a/-a chatter at the goal
     "replay": "her",
