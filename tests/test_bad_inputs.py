@@ -9,6 +9,7 @@ The allowed ranges are documented in docs/INPUTS.md.
 import pytest
 
 from lapjax.cli import main
+from lapjax.train import presets
 
 SWEEP_SET_3 = 'preset = "fast"\nset = 3\n'
 SWEEP_GRID_3 = 'preset = "fast"\ngrid = 3\n'
@@ -121,7 +122,8 @@ CASES = [
     (_train("num_envs=1.5"), "num_envs: got 1.5, allowed an integer"),
     (_train("eval_every=2147483648"), "eval_every: got 2147483648, allowed <= 2147483647"),
     (["train", "--seeds", "0", "--out", "{tmp}/r"], "--seeds: got 0"),
-    (_train("buffer_size=8"), "buffer_size: got 8, allowed >= num_envs (16)"),
+    (_train("buffer_size=8"),  # the default preset, fast: its own env count
+     f"buffer_size: got 8, allowed >= num_envs ({presets.FAST['num_envs']})"),
     (_train("buffer_size=1000", preset="efficient"),
      "buffer_size: got 1000, allowed >= (2 * episode_length + 1) * num_envs = 19216"),
     (_train("action_layer=3"), "action_layer: got 3, allowed 0..2 (len(hidden))"),
