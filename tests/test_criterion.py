@@ -56,6 +56,17 @@ def test_criterion_default_reevaluates_on_the_default_task(swept, capsys):
     tight, loose = res[0.3]["final_success"]["per_seed"], own[0.3]["final_success"]["per_seed"]
     assert all(t <= lo for t, lo in zip(tight, loose))
     assert sum(loose) > sum(tight)
+    # report/default_criterion.csv: every run, its own final evaluation and the default one
+    import csv
+
+    with open(swept / "report" / "default_criterion.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == len(new)
+    for r in rows:
+        assert float(r["default_success_rate"]) == new[(r["group"], r["run"])]
+    last = {(x["group"], x["run"]): x["success_rate"] for x in csv.DictReader(
+        open(swept / "results.csv", newline="")) if x["final"] == "1"}
+    assert all(float(r["own_success_rate"]) == float(last[(r["group"], r["run"])]) for r in rows)
     # through the CLI: --criterion default, strict JSON
     assert main(["sweep", "report", str(swept), "--json", "--no-plot", "--criterion",
                  "default"]) == 0
@@ -64,3 +75,52 @@ def test_criterion_default_reevaluates_on_the_default_task(swept, capsys):
     got = {s["criterion"]["tol_tip"]: s["final_success"]["per_seed"] for s in out["settings"]
            if s["criterion"]["tol_tip"] == s["criterion"]["tol_fixed_point"]}
     assert got == {t: res[t]["final_success"]["per_seed"] for t in TOLS}
+
+
+def test_zip_sweeps_the_diagonal_and_its_runs_equal_the_products(swept, tmp_path):
+    """[zip] keys vary together: the 2 points (5/5 mm, 300/300 mm), not the 4 of the
+    product; each zipped run is the product's run of the same tolerances and seed, bit for
+    bit (a run's numbers depend only on its seed and settings, docs/results/batch_invariance.md)."""
+    import csv
+
+    fixed = {k: v for k, v in TINY.items() if k not in ("seeds", "episode_length")}
+    fixed.update(episode_length=600, train_episode_length=60, eval_every=480)
+    spec = sweep.spec_from_dict({"preset": "fast", "seeds": 2, "set": fixed,
+                                 "zip": {"env.tol_tip": TOLS, "env.tol_fixed_point": TOLS}})
+    assert sweep.n_runs(spec) == 2 * len(TOLS)
+    out = tmp_path / "z"
+    sweep.run_sweep(spec, out, progress=False)
+    rec = json.loads((out / "groups" / "g000" / "run.json").read_text())
+    assert rec["zip"] == ["env.tol_tip", "env.tol_fixed_point"]
+    assert [(r["env.tol_tip"], r["env.tol_fixed_point"], r["seed"]) for r in rec["runs"]] == [
+        (t, t, s) for t in TOLS for s in (0, 1)]
+
+    def rows(d):
+        with open(d / "results.csv", newline="") as fh:
+            return {(r["env.tol_tip"], r["env.tol_fixed_point"], r["seed"], r["env_steps"]):
+                    {k: r[k] for k in ("success_rate", "median_steps_to_target", "total_reward")}
+                    for r in csv.DictReader(fh)}
+
+    mine, product = rows(out), rows(swept)
+    assert len(mine) >= 2 * len(TOLS) and len(mine) % (2 * len(TOLS)) == 0  # runs x evaluations
+    assert len(product) == 2 * len(mine)
+    assert all(product[k] == v for k, v in mine.items())
+
+
+def test_zip_refuses_unequal_lists_and_a_key_in_two_tables():
+    from lapjax.errors import InputError
+
+    with pytest.raises(InputError, match=r"\[zip\] env.tol_tip: got 3 values, allowed as many"):
+        sweep.spec_from_dict({"preset": "fast", "zip": {"env.tol_fixed_point": [0.005, 0.002],
+                                                         "env.tol_tip": [0.005, 0.002, 0.001]}})
+    with pytest.raises(InputError, match=r"got it in both \[grid\] and \[zip\]"):
+        sweep.spec_from_dict({"preset": "fast", "grid": {"gamma": [0.9]},
+                              "zip": {"gamma": [0.9]}})
+    with pytest.raises(InputError, match=r"\[zip\] reward: got a static key"):
+        sweep.spec_from_dict({"preset": "fast", "zip": {"reward": ["paper"]}})
+    # the zipped axis takes the place of its first key in the product order
+    from lapjax.train.presets import grid_points
+
+    assert grid_points({"a": [1, 2], "b": [3, 4], "c": [5, 6]}, ["a", "c"]) == [
+        {"a": 1, "b": 3, "c": 5}, {"a": 1, "b": 4, "c": 5},
+        {"a": 2, "b": 3, "c": 6}, {"a": 2, "b": 4, "c": 6}]

@@ -80,16 +80,18 @@ def run(args) -> int:
     if args.resume and not explicit:
         rec = rundir.read_run_record(args.out)
         settings, grid = dict(rec["settings"]), rec.get("grid", {})
+        zipped = rec.get("zip", [])
         settings["hidden"] = tuple(settings["hidden"])
     else:
         settings, grid = resolve(args)
+        zipped = []
     from lapjax.runs import tracking
 
     tracker = tracking.make(getattr(args, "log", None), args.out)  # missing package: exit 2
     try:
         summary = driver.run_training(settings, grid, args.out, resume=args.resume,
                                         progress=not args.no_progress, tracker=tracker,
-                                        fail_on_diverge=args.fail_on_diverge)
+                                        fail_on_diverge=args.fail_on_diverge, zipped=zipped)
     except driver.NonFiniteLoss as e:
         print(f"lapjax train: error: {e}", file=sys.stderr)
         return 1

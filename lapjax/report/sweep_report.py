@@ -58,7 +58,9 @@ minimum to the maximum seed; one panel per group of static choices),
 ``final_success.png`` (final-success IQM with its 95 % CI as error bars, in rank order),
 ``performance_profile.png`` (per setting, the fraction of its runs whose final success
 exceeds tau, for tau in [0, 1]; Agarwal et al.'s performance profile, without bands).
-``DIR/report/summary.csv`` holds one row per setting in rank order.
+``DIR/report/summary.csv`` holds one row per setting in rank order; with ``--criterion
+default``, ``DIR/report/default_criterion.csv`` one row per run: its final evaluation on
+its own criterion and on the default task.
 """
 
 from __future__ import annotations
@@ -272,6 +274,7 @@ def report(sweep_dir, target: float = 0.95, *, plot: bool = True, n_resamples: i
     if final_success is not None:  # re-evaluated on one criterion (lapjax.runs.sweep.evaluate_on_default)
         for r in runs:
             if (r["group"], r["run"]) in final_success and r["complete"]:
+                r["own_final"] = float(r["success_rate"][-1])
                 r["success_rate"] = r["success_rate"].copy()
                 r["success_rate"][-1] = final_success[(r["group"], r["run"])]
     varying = [c for c in keys if len(values[c]) > 1]
@@ -310,6 +313,8 @@ def report(sweep_dir, target: float = 0.95, *, plot: bool = True, n_resamples: i
         out.mkdir(exist_ok=True)
         files = [str(_write_summary(out / "summary.csv", settings)),
                  str(_write_poi(out / "improvement.csv", poi))]
+        if final_success is not None:
+            files.append(str(_write_default(out / "default_criterion.csv", runs, final_success)))
         if plot:
             files += [str(p) for p in _plot(out, settings, float(target), level)]
     except OSError as e:
@@ -359,6 +364,20 @@ def _improvements(settings: list[dict], n_resamples: int, level: float, seed: in
                             "ci": list(stats.probability_of_improvement_ci(x, y, **ci))}
             out.append(row)
     return out
+
+
+def _write_default(path: Path, runs: list[dict], final_success: dict) -> Path:
+    """DIR/report/default_criterion.csv (``--criterion default``): one row per run, its
+    final evaluation on its own criterion and re-evaluated on the default task."""
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(["group", "run", "seed", "own_success_rate", "default_success_rate"])
+        for r in sorted(runs, key=lambda r: (_natural(r["group"]), _natural(r["run"]))):
+            key = (r["group"], r["run"])
+            if key in final_success and r["complete"]:
+                w.writerow([r["group"], r["run"], r["seed"], repr(float(r["own_final"])),
+                            repr(float(final_success[key]))])
+    return path
 
 
 def _write_poi(path: Path, poi: list[dict]) -> Path:

@@ -293,8 +293,9 @@ def _programs(settings: dict, prog, cfg, where: Placement) -> _Programs:
 def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = False,
                  progress: bool = True, max_chunks: int | None = None,
                  plot: bool = True, mesh=None, on_chunk=None, tracker=None,
-                 fail_on_diverge: bool = False) -> dict:
+                 fail_on_diverge: bool = False, zipped=()) -> dict:
     """Train every run (grid point x seed) as one vmapped program; write DIR's files.
+    ``zipped``: grid keys that vary together (:func:`lapjax.train.presets.grid_points`).
 
     One writer per run directory: the whole call holds ``DIR/.lock``
     (:mod:`lapjax.runs.runlock`); a second writer is refused with InputError naming the pid.
@@ -343,7 +344,7 @@ def run_training(settings: dict, grid: dict | None, out_dir, *, resume: bool = F
             summary = _train_locked(settings, grid, out, resume=resume, progress=progress,
                                     max_chunks=max_chunks, plot=plot, stop=flag, mesh=mesh,
                                     on_chunk=on_chunk, tracker=tracker,
-                                    fail_on_diverge=fail_on_diverge)
+                                    fail_on_diverge=fail_on_diverge, zipped=zipped)
         ok = True
         return summary
     finally:
@@ -381,13 +382,15 @@ class _Plan(NamedTuple):
         return min(chunks * self.bud.chunk_iters, self.bud.total_iters) * self.n_env
 
 
-def _resolve(settings: dict, grid: dict | None, out, mesh) -> _Plan:
+def _resolve(settings: dict, grid: dict | None, out, mesh, zipped=()) -> _Plan:
     from lapjax.train.presets import grid_points
 
     grid = grid or {}
-    runs = run_table(settings, grid_points(grid))
+    runs = run_table(settings, grid_points(grid, zipped))
     record = {"settings": {k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()},
               "grid": grid, "runs": runs, "format": RUN_FORMAT}
+    if zipped:
+        record["zip"] = [k for k in grid if k in set(zipped)]
     env, cfg, prog = program_for(settings)
     bud = budget(settings)
     writer = jax.process_index() == 0
@@ -432,7 +435,8 @@ def _check_record(plan: _Plan, resume: bool) -> None:
     if resume:
         saved = read_run_record(out)
         mine = json.loads(json.dumps(record["settings"]))
-        if saved.get("settings") != mine or saved.get("grid") != json.loads(json.dumps(record["grid"])):
+        if (saved.get("settings") != mine or saved.get("grid") != json.loads(json.dumps(record["grid"]))
+                or saved.get("zip", []) != record.get("zip", [])):
             diff = sorted(k for k in set(saved.get("settings", {})) | set(mine)
                           if saved.get("settings", {}).get(k) != mine.get(k))
             raise ckpt.CheckpointError(
@@ -565,7 +569,8 @@ def _finish(plan: _Plan, prog: _Tally, state, plot: bool) -> dict:
 
 def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progress: bool,
                   max_chunks: int | None, plot: bool, stop: dict, mesh=None,
-                  on_chunk=None, tracker=None, fail_on_diverge: bool = False) -> dict:
+                  on_chunk=None, tracker=None, fail_on_diverge: bool = False,
+                  zipped=()) -> dict:
     """:func:`run_training` with DIR locked: resolve once, then one chunk at a time."""
     import sys
     import time
@@ -574,7 +579,7 @@ def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progr
     from lapjax.runs import checkpoint as ckpt
     from lapjax.runs.progress import Progress
 
-    plan = _resolve(settings, grid, Path(out), mesh)
+    plan = _resolve(settings, grid, Path(out), mesh, zipped)
     _check_record(plan, resume)
     bud, n = plan.bud, plan.n_env
     if bud.env_steps != settings["total_steps"] and plan.writer:

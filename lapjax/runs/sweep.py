@@ -4,7 +4,9 @@ A sweep file names a ``preset``, the number of ``seeds``, fixed overrides ``[set
 ``[grid]`` of numeric hyperparameters (one vmapped axis: every grid point x every seed is
 a *run* of one compiled program) and ``[static]`` lists of static choices (descriptor,
 reward, hidden sizes, num_envs, total_steps ...: their Cartesian product is the set of
-*groups*, one compiled program each)::
+*groups*, one compiled program each).  A ``[zip]`` table holds numeric keys that vary
+together instead of crossed: equal-length lists, value ``i`` of each making point ``i``
+of one more vmapped axis (crossed with the ``[grid]``)::
 
     preset = "fast"
     seeds = 5
@@ -12,14 +14,18 @@ reward, hidden sizes, num_envs, total_steps ...: their Cartesian product is the 
     total_steps = 200000
     [grid]
     actor_lr = [3e-4, 1e-3]
+    [zip]
+    "env.tol_fixed_point" = [0.005, 0.002]
+    "env.tol_tip" = [0.005, 0.002]
     [static]
     descriptor = ["paper20", "fine"]
     hidden = [[128, 128], [256, 256]]
 
-Rules (refused with :class:`lapjax.errors.InputError` naming the key): only those five
-top-level keys; ``preset`` is required; every key of the three tables is a known setting
-key (``lapjax.train.presets``) and appears in one table only; ``[grid]`` holds numeric keys
-(``NUMERIC`` or ``env.<field>``), each a non-empty list of numbers; ``[static]`` holds
+Rules (refused with :class:`lapjax.errors.InputError` naming the key): only those six
+top-level keys; ``preset`` is required; every key of the four tables is a known setting
+key (``lapjax.train.presets``) and appears in one table only; ``[grid]`` and ``[zip]`` hold numeric keys
+(``NUMERIC`` or ``env.<field>``), each a non-empty list of numbers (in ``[zip]`` all of
+one length); ``[static]`` holds
 static keys (``STATIC`` except ``seeds``, which is the top-level key), each a non-empty
 list of distinct choices -- a numeric key is refused there, since its values belong on the
 vmapped axis of one program, not in separate compiled groups; ``hidden = [128, 256]``
@@ -58,7 +64,7 @@ from lapjax.train import settings as table
 from lapjax.errors import InputError
 
 SWEEP_FORMAT = 1
-TOP_KEYS = ("preset", "seeds", "set", "grid", "static")
+TOP_KEYS = ("preset", "seeds", "set", "grid", "zip", "static")
 
 # results.csv: these identify a row, then every setting key (sorted), then RESULT_FIELDS
 ID_FIELDS = ["group", "run", "seed"]
@@ -76,10 +82,20 @@ class SweepSpec:
     fixed: dict = field(default_factory=dict)
     grid: dict = field(default_factory=dict)  # key -> list of numbers (one vmapped axis)
     static: dict = field(default_factory=dict)  # key -> list of static choices (groups)
+    zip: dict = field(default_factory=dict)  # key -> list of numbers, all varying together
+
+    @property
+    def axes(self) -> dict:
+        """Every vmapped key with its values: ``[grid]`` then ``[zip]`` (the zipped keys
+        are one axis of the product, :func:`lapjax.train.presets.grid_points`)."""
+        return {**self.grid, **self.zip}
 
     def to_json(self) -> dict:
-        return _jsonable({"preset": self.preset, "seeds": self.seeds, "set": self.fixed,
-                          "grid": self.grid, "static": self.static})
+        out = {"preset": self.preset, "seeds": self.seeds, "set": self.fixed,
+               "grid": self.grid, "static": self.static}
+        if self.zip:
+            out["zip"] = self.zip
+        return _jsonable(out)
 
 
 def _jsonable(x):
@@ -98,7 +114,7 @@ def spec_from_dict(d: dict) -> SweepSpec:
     for k in d:
         if k not in TOP_KEYS:
             raise InputError(f"{k}: got an unknown key in a sweep file, allowed preset, seeds, "
-                             "[set], [grid], [static]")
+                             "[set], [grid], [zip], [static]")
     if "preset" not in d:
         raise InputError(f"preset: got no value, allowed {', '.join(sorted(presets.PRESETS))} "
                          "(the key is required)")
@@ -106,12 +122,12 @@ def spec_from_dict(d: dict) -> SweepSpec:
     if not isinstance(name, str) or name not in presets.PRESETS:
         raise InputError(f"preset: got {name!r}, allowed {', '.join(sorted(presets.PRESETS))}")
     tables = {}
-    for t in ("set", "grid", "static"):
+    for t in ("set", "grid", "zip", "static"):
         v = d.get(t, {})
         if not isinstance(v, dict):
             raise InputError(f"{t}: got {v!r}, allowed a table ([{t}] with key = value lines)")
         tables[t] = dict(v)
-    for a, b in itertools.combinations(("set", "grid", "static"), 2):
+    for a, b in itertools.combinations(("set", "grid", "zip", "static"), 2):
         both = sorted(set(tables[a]) & set(tables[b]))
         if both:
             raise InputError(f"{both[0]}: got it in both [{a}] and [{b}], allowed one table")
@@ -127,17 +143,24 @@ def spec_from_dict(d: dict) -> SweepSpec:
         seeds = base["seeds"]
     known = table.STATIC | table.NUMERIC
 
-    grid = {}
-    for k, v in tables["grid"].items():
-        if k in table.STATIC:
-            raise InputError(f"[grid] {k}: got a static key, allowed numeric hyperparameters "
-                             "or env.<field> (one vmapped axis); static choices go in [static]")
-        if k not in known and not k.startswith("env."):
-            raise InputError(f"[grid] {k}: got an unknown key, allowed "
-                             f"{', '.join(sorted(table.NUMERIC))} or env.<EnvParams field>")
-        if not isinstance(v, list) or not v or not all(_is_number(x) for x in v):
-            raise InputError(f"[grid] {k}: got {v!r}, allowed a non-empty list of numbers")
-        grid[k] = [float(x) for x in v]
+    grid, zipped = {}, {}
+    for t, out in (("grid", grid), ("zip", zipped)):
+        for k, v in tables[t].items():
+            if k in table.STATIC:
+                raise InputError(f"[{t}] {k}: got a static key, allowed numeric hyperparameters "
+                                 "or env.<field> (one vmapped axis); static choices go in [static]")
+            if k not in known and not k.startswith("env."):
+                raise InputError(f"[{t}] {k}: got an unknown key, allowed "
+                                 f"{', '.join(sorted(table.NUMERIC))} or env.<EnvParams field>")
+            if not isinstance(v, list) or not v or not all(_is_number(x) for x in v):
+                raise InputError(f"[{t}] {k}: got {v!r}, allowed a non-empty list of numbers")
+            out[k] = [float(x) for x in v]
+    lengths = {k: len(v) for k, v in zipped.items()}
+    if len(set(lengths.values())) > 1:
+        k = max(lengths, key=lambda x: lengths[x] != next(iter(lengths.values())))
+        raise InputError(f"[zip] {k}: got {lengths[k]} values, allowed as many as every [zip] "
+                         f"key ({next(iter(lengths.values()))}): the [zip] keys vary together, "
+                         "value i of each making point i")
     static = {}
     for k, v in tables["static"].items():
         if k in table.NUMERIC or k.startswith("env."):
@@ -154,7 +177,8 @@ def spec_from_dict(d: dict) -> SweepSpec:
             raise InputError(f"[static] {k}: got {v!r}, allowed distinct choices (a repeated "
                              "choice would train the same group twice)")
         static[k] = list(v)
-    spec = SweepSpec(preset=name, seeds=int(seeds), fixed=fixed, grid=grid, static=static)
+    spec = SweepSpec(preset=name, seeds=int(seeds), fixed=fixed, grid=grid, static=static,
+                     zip=zipped)
     groups(spec)  # every group (and every grid value) validated now, before any compile
     return spec
 
@@ -186,13 +210,13 @@ def group_choices(spec: SweepSpec) -> list[dict]:
 def groups(spec: SweepSpec) -> list[dict]:
     """Every group's resolved, validated setting (preset, ``[set]``, seeds, its
     ``[static]`` choice); group ``i`` is ``DIR/groups/g{i:03d}``.  The ``[grid]`` is
-    shared by all groups (``spec.grid``)."""
+    shared by all groups (``spec.axes``)."""
     base = presets.apply_overrides(presets.preset(spec.preset), spec.fixed, flag="[set]")
     base = presets.apply_overrides(base, {"seeds": spec.seeds}, flag="seeds")
     out = []
     for choice in group_choices(spec):
         s = presets.apply_overrides(base, choice, flag="[static]")
-        table.validate({**s, **spec.grid})  # every grid value against this group
+        table.validate({**s, **spec.axes})  # every grid value against this group
         out.append(s)
     return out
 
@@ -203,7 +227,7 @@ def group_name(i: int) -> str:
 
 def n_runs(spec: SweepSpec) -> int:
     """Runs per group: grid points x seeds."""
-    return len(presets.grid_points(spec.grid)) * spec.seeds
+    return len(presets.grid_points(spec.axes, list(spec.zip))) * spec.seeds
 
 
 # =========================================================================== results files
@@ -223,7 +247,7 @@ def cell(v) -> str:
 def setting_keys(spec: SweepSpec) -> list[str]:
     """The setting columns of results.csv: every key of a group's setting and of the
     grid, sorted."""
-    keys = set(spec.grid)
+    keys = set(spec.axes)
     for s in groups(spec):
         keys |= set(s)
     return sorted(keys)
@@ -247,7 +271,7 @@ def _group_results(spec: SweepSpec, settings: dict, name: str, gdir: Path,
     with open(gdir / "eval.csv", newline="") as fh:
         for ev in csv.DictReader(fh):
             run = runs[int(ev["run"])]
-            vals = {**settings, **{k: run[k] for k in spec.grid}}
+            vals = {**settings, **{k: run[k] for k in spec.axes}}
             env_steps = int(ev["env_steps"])
             rows.append([name, ev["run"], ev["seed"]] + [cell(vals[k]) for k in keys] + [
                 ev["env_steps"], str(updates_at(settings, env_steps)), ev["success_rate"],
@@ -351,7 +375,7 @@ def _train_group(spec: SweepSpec, settings: dict, name: str, gdir: Path, out: Pa
 
     tracker = tracking.make(log, gdir, root=out, prefix=name) if writer else None
     try:
-        return driver.run_training(settings, spec.grid, gdir, resume=how == 1,
+        return driver.run_training(settings, spec.axes, gdir, resume=how == 1, zipped=list(spec.zip),
                                    progress=False, max_chunks=left, mesh=mesh,
                                    on_chunk=on_chunk, tracker=tracker,
                                    fail_on_diverge=fail_on_diverge)

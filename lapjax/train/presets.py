@@ -129,9 +129,18 @@ def apply_overrides(base: dict, overrides: dict, flag: str = "--set") -> dict:
     return settings.validate(s)
 
 
-def grid_points(grid: dict[str, list]) -> list[dict]:
-    """Cartesian product of a grid, in key order; [{}] for an empty grid."""
+def grid_points(grid: dict[str, list], zipped=()) -> list[dict]:
+    """Cartesian product of a grid, in key order; [{}] for an empty grid.  The keys named
+    in ``zipped`` (equal-length lists) are one axis of the product, at the place of the
+    first of them: their value ``i`` together make point ``i`` of that axis."""
     if not grid:
         return [{}]
-    keys = list(grid)
-    return [dict(zip(keys, vals)) for vals in itertools.product(*(grid[k] for k in keys))]
+    zipped = [k for k in grid if k in set(zipped)]
+    axes = []  # (keys, [tuple of values per point])
+    for k in grid:
+        if k not in zipped:
+            axes.append(((k,), [(v,) for v in grid[k]]))
+        elif k == zipped[0]:
+            axes.append((tuple(zipped), list(zip(*(grid[z] for z in zipped), strict=True))))
+    return [{k: v for keys, vals in zip((a[0] for a in axes), combo) for k, v in zip(keys, vals)}
+            for combo in itertools.product(*(a[1] for a in axes))]
