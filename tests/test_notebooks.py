@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parent.parent
 RUNNER = ROOT / "notebooks" / "execute.py"
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 EXPECTED = {"planner_walkthrough", "sample_efficiency", "paper_figures", "reward_shaping",
-            "planning_by_gradient"}
+            "planning_by_gradient", "task_precision"}
 
 
 def _execute(path: Path, out: Path) -> subprocess.CompletedProcess:

@@ -357,18 +357,19 @@ def test_shipped_sweep_files_load_and_their_headers_say_the_run_count(name):
     if name == "paper_descriptors_fast":  # the study notebooks/paper_figures.ipynb reads
         assert spec.preset == "fast" and spec.seeds == 10
         assert spec.static["descriptor"] == ["joints", "paper20", "fine"]
-    if name == "reward_her":  # every reward, with and without relabelling, cost on/off
+    if name == "reward_her":  # every reward, with and without relabelling
         from lapjax.train import presets
 
-        assert sorted(spec.static["reward"]) == rewards.names()
-        assert spec.static["replay"] == ["her", "ring"] and spec.seeds >= 10
-        assert spec.grid["env.action_cost"] == [0.0, 0.05]
+        assert sorted(spec.static["reward"]) == rewards.names() and spec.seeds >= 10
+        assert spec.fixed["replay"] == "her" and spec.grid["her_ratio"] == [0.0, 0.8]
         gamma = spec.fixed.get("gamma", presets.preset(spec.preset)["gamma"])
         assert spec.fixed["env.shaping_gamma"] == gamma  # keeps the optimal policy
-    if name == "task_precision":
-        assert spec.grid["env.tol_fixed_point"] == spec.grid["env.tol_tip"] == [0.005, 0.002,
-                                                                                  0.001]
+        assert (spec.fixed["seed_offset"], spec.fixed["lesion_seed"]) == (100, 1)  # held out
+    if name == "task_precision":  # the tolerances tighten together, crossed with the step
+        assert spec.zip["env.tol_fixed_point"] == spec.zip["env.tol_tip"] == [0.005, 0.002,
+                                                                                0.001]
         assert spec.grid["env.max_step"] == [0.05, 0.02] and spec.seeds >= 5
+        assert sweep.n_runs(spec) == 6 * spec.seeds
         assert "--criterion default" in text
 
 
