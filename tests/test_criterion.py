@@ -77,7 +77,7 @@ def test_criterion_default_reevaluates_on_the_default_task(swept, capsys):
     assert got == {t: res[t]["final_success"]["per_seed"] for t in TOLS}
 
 
-def test_zip_sweeps_the_diagonal_and_its_runs_equal_the_products(swept, tmp_path):
+def test_zip_sweeps_the_diagonal_and_its_runs_equal_the_products(swept, tmp_path, capsys):
     """[zip] keys vary together: the 2 points (5/5 mm, 300/300 mm), not the 4 of the
     product; each zipped run is the product's run of the same tolerances and seed, bit for
     bit (a run's numbers depend only on its seed and settings, docs/results/batch_invariance.md)."""
@@ -101,6 +101,25 @@ def test_zip_sweeps_the_diagonal_and_its_runs_equal_the_products(swept, tmp_path
                     {k: r[k] for k in ("success_rate", "median_steps_to_target", "total_reward")}
                     for r in csv.DictReader(fh)}
 
+    # run.json sorts its keys; the trained product order is kept, so lapjax train --resume
+    # rebuilds the same runs (a finished run: nothing left to train) ...
+    from lapjax.cli import main as cli
+
+    gdir = out / "groups" / "g000"
+    assert rec["grid_order"] == ["env.tol_tip", "env.tol_fixed_point"]
+    assert cli(["train", "--resume", "--out", str(gdir), "--no-progress"]) == 0
+    # ... and a record without it (the runs rebuilt in sorted key order) is refused, naming
+    # what differs, instead of restoring runs under the wrong settings
+    import shutil
+
+    other = tmp_path / "other"
+    shutil.copytree(gdir, other)
+    bad = json.loads((other / "run.json").read_text())
+    del bad["grid_order"]
+    (other / "run.json").write_text(json.dumps(bad))
+    capsys.readouterr()
+    assert cli(["train", "--resume", "--out", str(other), "--no-progress"]) == 2
+    assert "(differs in: zip)" in capsys.readouterr().err
     mine, product = rows(out), rows(swept)
     assert len(mine) >= 2 * len(TOLS) and len(mine) % (2 * len(TOLS)) == 0  # runs x evaluations
     assert len(product) == 2 * len(mine)

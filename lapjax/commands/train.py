@@ -80,6 +80,7 @@ def run(args) -> int:
     if args.resume and not explicit:
         rec = rundir.read_run_record(args.out)
         settings, grid = dict(rec["settings"]), rec.get("grid", {})
+        grid = {k: grid[k] for k in rec.get("grid_order", grid)}  # the product order trained
         zipped = rec.get("zip", [])
         settings["hidden"] = tuple(settings["hidden"])
     else:

@@ -391,6 +391,8 @@ def _resolve(settings: dict, grid: dict | None, out, mesh, zipped=()) -> _Plan:
               "grid": grid, "runs": runs, "format": RUN_FORMAT}
     if zipped:
         record["zip"] = [k for k in grid if k in set(zipped)]
+    if len(grid) > 1:  # run.json sorts its keys: the product order of the grid, kept
+        record["grid_order"] = list(grid)
     env, cfg, prog = program_for(settings)
     bud = budget(settings)
     writer = jax.process_index() == 0
@@ -435,13 +437,16 @@ def _check_record(plan: _Plan, resume: bool) -> None:
     if resume:
         saved = read_run_record(out)
         mine = json.loads(json.dumps(record["settings"]))
-        if (saved.get("settings") != mine or saved.get("grid") != json.loads(json.dumps(record["grid"]))
-                or saved.get("zip", []) != record.get("zip", [])):
-            diff = sorted(k for k in set(saved.get("settings", {})) | set(mine)
-                          if saved.get("settings", {}).get(k) != mine.get(k))
+        axes = {"grid": (saved.get("grid"), json.loads(json.dumps(record["grid"]))),
+                "zip": (saved.get("zip", []), record.get("zip", [])),
+                "run order": (saved.get("runs"), json.loads(json.dumps(record["runs"])))}
+        diff = sorted(k for k in set(saved.get("settings", {})) | set(mine)
+                      if saved.get("settings", {}).get(k) != mine.get(k))
+        diff += [name for name, (a, b) in axes.items() if a != b and (name != "run order" or not diff)]
+        if diff:
             raise ckpt.CheckpointError(
                 f"--resume: {out} was trained with different settings "
-                f"(differs in: {', '.join(diff) or 'grid'}); resume without changing them")
+                f"(differs in: {', '.join(diff)}); resume without changing them")
         return
     if (out / "checkpoints").exists() and any((out / "checkpoints").iterdir()):
         raise InputError(f"--out: got {str(out)!r}, allowed a new directory or --resume "

@@ -6,7 +6,8 @@ a *run* of one compiled program) and ``[static]`` lists of static choices (descr
 reward, hidden sizes, num_envs, total_steps ...: their Cartesian product is the set of
 *groups*, one compiled program each).  A ``[zip]`` table holds numeric keys that vary
 together instead of crossed: equal-length lists, value ``i`` of each making point ``i``
-of one more vmapped axis (crossed with the ``[grid]``)::
+of one more vmapped axis, crossed with the ``[grid]`` and innermost after all its keys
+(``SweepSpec.axes``)::
 
     preset = "fast"
     seeds = 5
