@@ -437,12 +437,14 @@ def _check_record(plan: _Plan, resume: bool) -> None:
     if resume:
         saved = read_run_record(out)
         mine = json.loads(json.dumps(record["settings"]))
-        axes = {"grid": (saved.get("grid"), json.loads(json.dumps(record["grid"]))),
-                "zip": (saved.get("zip", []), record.get("zip", [])),
-                "run order": (saved.get("runs"), json.loads(json.dumps(record["runs"])))}
         diff = sorted(k for k in set(saved.get("settings", {})) | set(mine)
                       if saved.get("settings", {}).get(k) != mine.get(k))
-        diff += [name for name, (a, b) in axes.items() if a != b and (name != "run order" or not diff)]
+        if saved.get("grid") != json.loads(json.dumps(record["grid"])):
+            diff.append("grid")
+        if saved.get("zip", []) != record.get("zip", []):
+            diff.append("zip")
+        if not diff and saved.get("runs") != json.loads(json.dumps(record["runs"])):
+            diff.append("run order")  # the same grid, its product rebuilt in another order
         if diff:
             raise ckpt.CheckpointError(
                 f"--resume: {out} was trained with different settings "

@@ -156,12 +156,12 @@ def spec_from_dict(d: dict) -> SweepSpec:
             if not isinstance(v, list) or not v or not all(_is_number(x) for x in v):
                 raise InputError(f"[{t}] {k}: got {v!r}, allowed a non-empty list of numbers")
             out[k] = [float(x) for x in v]
-    lengths = {k: len(v) for k, v in zipped.items()}
-    if len(set(lengths.values())) > 1:
-        k = max(lengths, key=lambda x: lengths[x] != next(iter(lengths.values())))
-        raise InputError(f"[zip] {k}: got {lengths[k]} values, allowed as many as every [zip] "
-                         f"key ({next(iter(lengths.values()))}): the [zip] keys vary together, "
-                         "value i of each making point i")
+    first = len(next(iter(zipped.values()), []))
+    for k, v in zipped.items():
+        if len(v) != first:
+            raise InputError(f"[zip] {k}: got {len(v)} values, allowed as many as every [zip] "
+                             f"key ({first}): the [zip] keys vary together, value i of each "
+                             "making point i")
     static = {}
     for k, v in tables["static"].items():
         if k in table.NUMERIC or k.startswith("env."):

@@ -142,5 +142,10 @@ def grid_points(grid: dict[str, list], zipped=()) -> list[dict]:
             axes.append(((k,), [(v,) for v in grid[k]]))
         elif k == zipped[0]:
             axes.append((tuple(zipped), list(zip(*(grid[z] for z in zipped), strict=True))))
-    return [{k: v for keys, vals in zip((a[0] for a in axes), combo) for k, v in zip(keys, vals)}
-            for combo in itertools.product(*(a[1] for a in axes))]
+    points = []
+    for combo in itertools.product(*(rows for _, rows in axes)):
+        point = {}
+        for (keys, _), vals in zip(axes, combo):
+            point.update(zip(keys, vals))
+        points.append(point)
+    return points
