@@ -135,7 +135,9 @@ def test_rerun_reuses_finished_methods(smoke, tmp_path):
 @pytest.mark.parametrize("argv", [["--methods", "efficient,nope"], ["--seeds", "0"],
                                   ["--budget-of", "fast=abc"], ["--eval-every", "-5"],
                                   ["--peer-set", "efficient:lr=1"], ["--peer-set", "sac:seed=3"],
-                                  ["--peer-set", "sac-utd-1:learning_rate"]])
+                                  ["--peer-set", "sac-utd-1:learning_rate"],
+                                  ["--peer-set", "sb3-td3-her:nope=1"],
+                                  ["--peer-set", "sb3-td3-her:algo=sac"]])
 def test_bad_flags_exit_2(argv, tmp_path):
     res = subprocess.run([sys.executable, "-m", "lapjax.cli", "bench", "sample-efficiency",
                           "--out", str(tmp_path), *argv], capture_output=True, text=True,
@@ -359,6 +361,45 @@ def test_sb3_evaluation_loop_plays_like_lapjax_evaluation():
     assert got.success.any() or got.steps.max() == 120
 
 
+def test_sb3_transition_ids_replay_the_goal_envs_rewards():
+    """The SB3 run's env (step info cut to a transition id, rows in a table of the
+    buffer's size) against the goal env's own ``compute_reward`` on the full step info:
+    the same rewards for the episode's goals and for substituted ones, also after the
+    table has wrapped round (capacity 7, 20 steps: only the last 7 ids are live)."""
+    import numpy as np
+
+    from lapjax.bench import sb3_peer
+
+    env, _, _ = sb3_peer._goal_env(sb3_peer.settings_of({"buffer_size": 7}))
+    twin, _, _ = sb3_peer._goal_env(sb3_peer.settings_of({"buffer_size": 7}))
+    goal_env = twin.unwrapped  # the same env, stepped alongside with its full info
+    rng = np.random.default_rng(0)
+    env.reset(seed=3)
+    goal_env.reset(seed=3)
+    kept = []  # (slim info, full info, achieved, desired, reward)
+    for _ in range(20):
+        a = rng.uniform(-1, 1, 3).astype(np.float32)
+        obs, reward, terminated, truncated, info = env.step(a)
+        obs2, reward2, _, _, full = goal_env.step(a)
+        assert set(info) == {"transition", "is_success"} and reward == reward2
+        kept.append((info, full, obs["achieved_goal"], obs["desired_goal"], reward))
+        if terminated or truncated:
+            env.reset()
+            goal_env.reset()
+    live = kept[-7:]
+    slim = [k[0] for k in live]
+    full = [k[1] for k in live]
+    ach = np.stack([k[2] for k in live])
+    des = np.stack([k[3] for k in live])
+    np.testing.assert_array_equal(env.compute_reward(ach, des, slim),
+                                  np.asarray([k[4] for k in live], np.float32))
+    other = des[::-1] + rng.normal(0, 0.01, des.shape).astype(np.float32)
+    np.testing.assert_array_equal(env.compute_reward(ach, other, slim),
+                                  goal_env.compute_reward(ach, other, full))
+    assert env.compute_reward(ach[0], other[0], slim[0]) == goal_env.compute_reward(
+        ach[0], other[0], full[0])
+
+
 # ------------------------------------------------------------------ peer variants, --peer-set
 
 
@@ -425,4 +466,35 @@ def test_peer_set_changes_one_peer_and_its_recorded_settings(tmp_path, monkeypat
     assert seen[-1] == (3e-4, 64, "paper", 0.05), "other settings: run again with them"
     rec = json.loads((tmp_path / "sac-utd-1.json").read_text())["settings"]
     assert (rec["learning_rate"], rec["batch_size"], rec["reward"]) == (3e-4, 64, "paper")
+    assert se.run(p.parse_args(tuned)) == 0 and len(seen) == 2, "same settings: reused"
+
+
+def test_peer_set_reaches_the_sb3_method_and_its_recorded_settings(tmp_path, monkeypatch):
+    """--peer-set sb3-td3-her:KEY=VALUE (a key of SB3_DEFAULTS) reaches train_sb3 over the
+    smoke sizes, is recorded in sb3-td3-her.json, and a result without it is run again."""
+    from lapjax.bench import sb3_peer
+
+    seen = []
+
+    def fake(*, seed, hparams, **kw):
+        seen.append(sb3_peer.settings_of(hparams))
+        return {"curve": [{**POINT, "elapsed_s": 1.0}], "params_count": 1, "compile_s": 0.0}
+
+    monkeypatch.setattr(sb3_peer, "train_sb3", fake)
+    monkeypatch.setattr(sb3_peer, "require", lambda method: None)
+    import argparse
+
+    p = argparse.ArgumentParser()
+    se.add_arguments(p)
+    base = ["--out", str(tmp_path), "--no-plot", "--smoke", "--seeds", "1",
+            "--methods", "sb3-td3-her"]
+    assert se.run(p.parse_args(base)) == 0
+    assert (seen[-1]["learning_rate"], seen[-1]["batch_size"]) == (1e-3, 32)
+    tuned = base + ["--peer-set", "sb3-td3-her:learning_rate=3e-4",
+                    "--peer-set", "sb3-td3-her:batch_size=64"]
+    assert se.run(p.parse_args(tuned)) == 0
+    assert (seen[-1]["learning_rate"], seen[-1]["batch_size"]) == (3e-4, 64)
+    assert seen[-1]["net_arch"] == [32, 32], "the smoke sizes stay under --peer-set"
+    rec = json.loads((tmp_path / "sb3-td3-her.json").read_text())["settings"]
+    assert (rec["learning_rate"], rec["batch_size"]) == (3e-4, 64)
     assert se.run(p.parse_args(tuned)) == 0 and len(seen) == 2, "same settings: reused"

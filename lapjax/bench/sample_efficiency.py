@@ -298,6 +298,11 @@ def peer_config(method: str, *, smoke: bool, overrides: dict | None = None
     return trainer, hp, task
 
 
+def _sb3_hparams(smoke: bool, overrides: dict | None) -> dict:
+    """The SB3 method's settings over its defaults: the smoke sizes, then ``--peer-set``."""
+    return {**(PEER_SMOKE["sb3-td3-her"] if smoke else {}), **(overrides or {})}
+
+
 def peer_settings(method: str, *, total_steps: int, eval_every: int, smoke: bool,
                   overrides: dict | None = None) -> dict:
     """The settings a peer method runs with now, as its result file records them: brax's
@@ -308,7 +313,7 @@ def peer_settings(method: str, *, total_steps: int, eval_every: int, smoke: bool
 
     if method == "sb3-td3-her":
         return json.loads(json.dumps({"total_steps": total_steps, **sb3_peer.settings_of(
-            PEER_SMOKE[method] if smoke else None)}))
+            _sb3_hparams(smoke, overrides))}))
     trainer, hp, task = peer_config(method, smoke=smoke, overrides=overrides)
     hp, hidden = peers._peer_hparams(trainer, hp, None, total_steps)
     brax_kw = {k: (list(v) if isinstance(v, tuple) else v) for k, v in hp.items()}
@@ -339,7 +344,7 @@ def run_peer(method: str, *, seeds: int, eval_every: int, eval_n: int, lesion_se
         if method == "sb3-td3-her":
             res = sb3_peer.train_sb3(seed=seed, total_steps=total_steps, eval_every=eval_every,
                                      lesion_seed=lesion_seed, eval_n=eval_n,
-                                     hparams=PEER_SMOKE[method] if smoke else None)
+                                     hparams=_sb3_hparams(smoke, overrides))
         else:
             res = peers.train_peer(trainer, seed=seed, total_steps=total_steps,
                                    eval_every=eval_every, lesion_seed=lesion_seed,
@@ -564,10 +569,18 @@ def _parse(args) -> tuple[list[str], dict, str | None]:
 
         m, _, kv = item.partition(":")
         k, eq, v = kv.partition("=")
-        if m not in PEER_VARIANTS or not eq or not k.strip() or not v.strip():
+        if m not in PEER_METHODS or not eq or not k.strip() or not v.strip():
             raise InputError(f"--peer-set: got {item!r}, allowed METHOD:KEY=VALUE with METHOD "
-                             f"in {', '.join(PEER_VARIANTS)}")
+                             f"in {', '.join(PEER_METHODS)}")
         k = k.strip()
+        if m == "sb3-td3-her":
+            from lapjax.bench import sb3_peer
+
+            if k not in sb3_peer.SB3_DEFAULTS or k == "algo":
+                raise InputError(f"--peer-set: got {item!r}, allowed keys of sb3-td3-her: "
+                                 f"{', '.join(k for k in sb3_peer.SB3_DEFAULTS if k != 'algo')}")
+            args.peer_overrides.setdefault(m, {})[k] = presets.parse_value(v)
+            continue
         refused = peers._OWNED | {"descriptor"}  # brax keywords train_peer sets itself
         if k in refused:
             raise InputError(f"--peer-set: got {item!r}, allowed keys other than "

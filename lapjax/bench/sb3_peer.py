@@ -68,12 +68,53 @@ def settings_of(hparams: dict | None = None) -> dict:
 
 
 def _goal_env(s: dict):
+    import gymnasium
+    import numpy as np
+
     from lapjax.env.gym_adapter import LaparoscopeGoalEnv
     from lapjax.env.laparoscope import LaparoscopeEnv
 
+    class TransitionIds(gymnasium.Wrapper):
+        """The goal env whose step info is ``{"transition": id, "is_success": flag}``;
+        the transition's ``prev_state`` and ``action`` (what ``compute_reward`` replays)
+        stay in a NumPy table of the replay buffer's size, written in step order like
+        SB3's ring, so an id is valid while its transition is in the buffer.
+
+        ``HerReplayBuffer(copy_info_dict=True)`` deep-copies the stored info of every
+        sampled transition at every gradient step.  With the goal env's own info (its
+        diagnostics, metrics and two arrays) that copy took 10 of a 3,000-step run's
+        26 s of training here (cProfile, 2026-12-18); an int copies in a fraction of
+        that.  Learning is unchanged: the rewards are the goal env's, from the same rows."""
+
+        def __init__(self, env, capacity: int):
+            super().__init__(env)
+            self._capacity, self._rows, self._n, self._split = capacity, None, 0, 0
+
+        def step(self, action):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            row = np.concatenate([info["prev_state"], info["action"]]).astype(np.float32)
+            if self._rows is None:
+                self._rows = np.zeros((self._capacity, row.size), np.float32)
+                self._split = info["prev_state"].size
+            i = self._n % self._capacity
+            self._rows[i] = row
+            self._n += 1
+            return obs, reward, terminated, truncated, {"transition": i,
+                                                        "is_success": info["is_success"]}
+
+        def compute_reward(self, achieved_goal, desired_goal, info):
+            infos = [info] if isinstance(info, dict) else list(
+                np.asarray(info, dtype=object).reshape(-1))
+            rows = self._rows[[int(i["transition"]) for i in infos]]
+            k = self._split
+            full = [{"prev_state": r[:k], "action": r[k:]} for r in rows]
+            return self.env.unwrapped.compute_reward(
+                achieved_goal, desired_goal, full[0] if isinstance(info, dict) else full)
+
     base = LaparoscopeEnv(descriptor="fine", reward=s["reward"], episode_length=600)
     params = base.params.replace(action_cost=float(s["action_cost"]))
-    return LaparoscopeGoalEnv(env=base, params=params), base, params
+    return (TransitionIds(LaparoscopeGoalEnv(env=base, params=params), int(s["buffer_size"])),
+            base, params)
 
 
 @functools.lru_cache(maxsize=4)
@@ -151,6 +192,11 @@ def train_sb3(*, seed: int, total_steps: int, eval_every: int, lesion_seed: int,
     if s["algo"] != "td3":
         raise InputError(f"sb3 algo: got {s['algo']!r}, allowed 'td3'")
     torch.manual_seed(seed)
+    # One intra-op thread: at 128x128 and batch 256 the matmuls are too small to share, and
+    # with another process on the 2-core machine torch's spinning OpenMP workers slowed
+    # a 30k-step run over 4x (2026-12-18).
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
     env, base, params = _goal_env(s)
     env.reset(seed=seed)
     keys = eval_keys(lesion_seed, eval_n)
@@ -185,10 +231,13 @@ def train_sb3(*, seed: int, total_steps: int, eval_every: int, lesion_seed: int,
                 evaluate(self.num_timesteps)
             return True
 
-    evaluate(0)
-    model.learn(total_timesteps=total_steps, callback=_Every())
-    if curve[-1]["env_steps"] != total_steps:
-        evaluate(total_steps)
+    try:
+        evaluate(0)
+        model.learn(total_timesteps=total_steps, callback=_Every())
+        if curve[-1]["env_steps"] != total_steps:
+            evaluate(total_steps)
+    finally:
+        torch.set_num_threads(threads)
     wall = time.time() - t0
     n_params = sum(int(p.numel()) for p in model.policy.parameters())
     return {"method": "sb3-td3-her", "curve": curve, "params_count": n_params,
