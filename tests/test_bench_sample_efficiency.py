@@ -400,6 +400,42 @@ def test_sb3_transition_ids_replay_the_goal_envs_rewards():
         ach[0], other[0], full[0])
 
 
+def test_sb3_fine_features_are_lapjaxs_fine_descriptor():
+    """fine_goal_features (NumPy ops here, torch in the SB3 run) on the goal env's dict
+    observation against lapjax.env.descriptors.fine of the same mechanism states (JAX),
+    on random joints of several planned lesions, and for a relabelled goal against the
+    descriptor of the task with that goal (LaparoscopeEnv.with_goal)."""
+    import types
+
+    import jax
+    import numpy as np
+
+    from lapjax.bench import sb3_peer
+    from lapjax.env import descriptors
+    from lapjax.env.descriptors import workspace
+    from lapjax.env.gym_adapter import _core
+    from lapjax.env.laparoscope import measure
+
+    _, base, params = sb3_peer._goal_env(sb3_peer.settings_of())
+    features = _core(base, {}).goal()[0]
+    ops = types.SimpleNamespace(tanh=np.tanh, sqrt=np.sqrt,
+                                cat=lambda xs: np.concatenate(xs, -1),
+                                stack=lambda xs: np.stack(xs, -1))
+    reach = workspace(params).reach
+    rng = np.random.default_rng(1)
+    for k in range(6):
+        s = base.reset_fn(params, jax.random.PRNGKey(k))
+        mech = s.pipeline_state.replace(q=np.asarray(rng.uniform(-np.pi, np.pi, 3), np.float32))
+        if k % 2:  # a relabelled goal: another pose's (P_f, P_e)
+            other = mech.replace(q=np.asarray(rng.uniform(-np.pi, np.pi, 3), np.float32))
+            mech = mech.replace(task=base.with_goal(mech.task, base.achieved_goal(other)))
+        obs, ach, des, _ = (np.asarray(x) for x in features(mech))
+        got = sb3_peer.fine_goal_features(obs[None], ach[None], des[None], reach, ops)[0]
+        want = np.asarray(descriptors.fine(mech, measure(mech, params.tol_fixed_point,
+                                                         params.tol_tip)))
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=2e-5)
+
+
 # ------------------------------------------------------------------ peer variants, --peer-set
 
 

@@ -333,7 +333,8 @@ def test_seed_offsets_merge_into_one_setting_and_per_eval_columns_are_not_settin
 
 
 @pytest.mark.parametrize("name", ["lr_grid", "reward_shaping", "paper_descriptors", "reward_her",
-                                  "task_precision", "paper_descriptors_fast"])
+                                  "task_precision", "paper_descriptors_fast",
+                                  "reward_action_cost"])
 def test_shipped_sweep_files_load_and_their_headers_say_the_run_count(name):
     import re
     from pathlib import Path
@@ -365,6 +366,12 @@ def test_shipped_sweep_files_load_and_their_headers_say_the_run_count(name):
         gamma = spec.fixed.get("gamma", presets.preset(spec.preset)["gamma"])
         assert spec.fixed["env.shaping_gamma"] == gamma  # keeps the optimal policy
         assert (spec.fixed["seed_offset"], spec.fixed["lesion_seed"]) == (100, 1)  # held out
+    if name == "reward_action_cost":  # reward_her's no-relabelling cells, cost off and on
+        her = sweep.load(path.with_name("reward_her.toml"))
+        assert spec.grid == {"env.action_cost": [0.0, 0.05]} and spec.fixed["her_ratio"] == 0.0
+        assert set(spec.static["reward"]) <= set(her.static["reward"])
+        assert (spec.preset, spec.seeds) == (her.preset, her.seeds)
+        assert {k: v for k, v in spec.fixed.items() if k != "her_ratio"} == her.fixed
     if name == "task_precision":  # the tolerances tighten together, crossed with the step
         assert spec.zip["env.tol_fixed_point"] == spec.zip["env.tol_tip"] == [0.005, 0.002,
                                                                                 0.001]

@@ -13,7 +13,11 @@ Settings (:data:`SB3_DEFAULTS`): SB3's TD3 with the HER settings of its document
 (``n_sampled_goal`` 4, ``"future"`` goals), the task's best reward (``log`` with action
 cost 0.05, as ``efficient``), 128x128 networks, batch 256, gamma 0.98, Gaussian action
 noise 0.2, one gradient step per env step (update-to-data 1), 2,000 steps of warm-up.
-Each ``updates`` count is SB3's own ``_n_updates``.
+``features = "fine"`` gives the networks lapjax's ``fine`` descriptor, computed from the
+dict observation by a features extractor (:func:`fine_goal_features`), as lapjax's own
+learners see the task; ``"flat"`` is SB3's default concatenation of the dict.
+Each ``updates`` count is SB3's own ``_n_updates``.  How they were tuned:
+``docs/results/peers_tuning.md``.
 
 Needs the ``peers`` extra (``pip install 'lapjax[peers]'``: stable-baselines3 and torch);
 :func:`require` refuses the method with that hint when they are missing.  Nothing here
@@ -37,8 +41,62 @@ SB3_DEFAULTS: dict = {
     "buffer_size": 100_000, "learning_starts": 2_000, "train_freq": 1, "gradient_steps": 1,
     "policy_delay": 2, "action_noise_std": 0.2, "net_arch": [128, 128],
     "n_sampled_goal": 4, "goal_selection_strategy": "future",
-    "reward": "log", "action_cost": 0.05,
+    "reward": "log", "action_cost": 0.05, "features": "fine",
 }
+
+FEATURES = ("fine", "flat")
+
+
+def fine_goal_features(obs, achieved, desired, reach: float, ops):
+    """lapjax's ``fine`` descriptor (:func:`lapjax.env.descriptors.fine`, 20-d) computed
+    from the goal env's dict observation, for a batch: ``obs`` (..., 15) with cos q and
+    sin q first, ``achieved`` = (P_f, P_e) and ``desired`` = (P_i, P_l) (..., 4).
+
+    ``ops`` names the array functions (``tanh``, ``cat`` along the last axis, ``stack``
+    along the last axis, ``sqrt``), so the same code runs on NumPy (the test against the
+    JAX descriptor) and on torch (:func:`_fine_extractor`, the SB3 run).  Only
+    ``desired_goal`` carries the goal, so a relabelled goal changes the features as it
+    changes lapjax's own descriptor."""
+    from lapjax.env.descriptors import _FINE_SCALE, _TOL_SCALE
+
+    off_f = desired[..., 0:2] - achieved[..., 0:2]
+    off_e = desired[..., 2:4] - achieved[..., 2:4]
+    u = achieved[..., 2:4] - achieved[..., 0:2]  # scope heading P_f -> P_e
+    v = desired[..., 2:4] - desired[..., 0:2]  # target heading P_i -> P_l
+    nu = ops.sqrt(u[..., 0] ** 2 + u[..., 1] ** 2)
+    nv = ops.sqrt(v[..., 0] ** 2 + v[..., 1] ** 2)
+    sin_dh = (u[..., 1] * v[..., 0] - u[..., 0] * v[..., 1]) / (nu * nv)
+    cos_dh = (u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1]) / (nu * nv)
+    return ops.cat([obs[..., 0:6], off_f / reach, ops.tanh(off_f / _FINE_SCALE),
+                    off_e / reach, ops.tanh(off_e / _FINE_SCALE),
+                    ops.stack([sin_dh, cos_dh]), ops.tanh(off_f / _TOL_SCALE),
+                    ops.tanh(off_e / _TOL_SCALE)])
+
+
+def _fine_extractor(reach: float):
+    """An SB3 features extractor (torch) that gives the policy and critics the ``fine``
+    descriptor, as lapjax's learners see it, instead of SB3's flat concatenation of the
+    dict (its ``CombinedExtractor``): the goal env's goals are absolute positions in
+    metres, where a 5 mm error is an input of 0.005."""
+    import types
+
+    import torch
+    from gymnasium import spaces
+    from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+
+    ops = types.SimpleNamespace(tanh=torch.tanh, sqrt=torch.sqrt,
+                                cat=lambda xs: torch.cat(xs, dim=-1),
+                                stack=lambda xs: torch.stack(xs, dim=-1))
+
+    class FineGoalFeatures(BaseFeaturesExtractor):
+        def __init__(self, observation_space: spaces.Dict):
+            super().__init__(observation_space, features_dim=20)
+
+        def forward(self, obs):
+            return fine_goal_features(obs["observation"], obs["achieved_goal"],
+                                      obs["desired_goal"], reach, ops)
+
+    return FineGoalFeatures
 
 
 def available() -> bool:
@@ -191,6 +249,8 @@ def train_sb3(*, seed: int, total_steps: int, eval_every: int, lesion_seed: int,
     s = settings_of(hparams)
     if s["algo"] != "td3":
         raise InputError(f"sb3 algo: got {s['algo']!r}, allowed 'td3'")
+    if s["features"] not in FEATURES:
+        raise InputError(f"sb3 features: got {s['features']!r}, allowed {', '.join(FEATURES)}")
     torch.manual_seed(seed)
     # One intra-op thread: at 128x128 and batch 256 the matmuls are too small to share, and
     # with another process on the 2-core machine torch's spinning OpenMP workers slowed
@@ -200,6 +260,11 @@ def train_sb3(*, seed: int, total_steps: int, eval_every: int, lesion_seed: int,
     env, base, params = _goal_env(s)
     env.reset(seed=seed)
     keys = eval_keys(lesion_seed, eval_n)
+    policy_kwargs = dict(net_arch=list(s["net_arch"]))
+    if s["features"] == "fine":
+        from lapjax.env.descriptors import workspace
+
+        policy_kwargs["features_extractor_class"] = _fine_extractor(workspace(params).reach)
     model = TD3(
         "MultiInputPolicy", env, learning_rate=s["learning_rate"], batch_size=s["batch_size"],
         gamma=s["gamma"], tau=s["tau"], buffer_size=s["buffer_size"],
@@ -210,7 +275,7 @@ def train_sb3(*, seed: int, total_steps: int, eval_every: int, lesion_seed: int,
         replay_buffer_kwargs=dict(n_sampled_goal=s["n_sampled_goal"],
                                   goal_selection_strategy=s["goal_selection_strategy"],
                                   copy_info_dict=True),
-        policy_kwargs=dict(net_arch=list(s["net_arch"])), seed=seed, device="cpu", verbose=0)
+        policy_kwargs=policy_kwargs, seed=seed, device="cpu", verbose=0)
     curve: list = []
     timing = {"eval_s": 0.0}
     t0 = time.time()
