@@ -525,12 +525,12 @@ def test_peer_set_reaches_the_sb3_method_and_its_recorded_settings(tmp_path, mon
     base = ["--out", str(tmp_path), "--no-plot", "--smoke", "--seeds", "1",
             "--methods", "sb3-td3-her"]
     assert se.run(p.parse_args(base)) == 0
-    assert (seen[-1]["learning_rate"], seen[-1]["batch_size"]) == (1e-3, 32)
-    tuned = base + ["--peer-set", "sb3-td3-her:learning_rate=3e-4",
+    assert (seen[-1]["learning_rate"], seen[-1]["batch_size"]) == (3e-4, 32)
+    tuned = base + ["--peer-set", "sb3-td3-her:learning_rate=1e-3",
                     "--peer-set", "sb3-td3-her:batch_size=64"]
     assert se.run(p.parse_args(tuned)) == 0
-    assert (seen[-1]["learning_rate"], seen[-1]["batch_size"]) == (3e-4, 64)
+    assert (seen[-1]["learning_rate"], seen[-1]["batch_size"]) == (1e-3, 64)
     assert seen[-1]["net_arch"] == [32, 32], "the smoke sizes stay under --peer-set"
     rec = json.loads((tmp_path / "sb3-td3-her.json").read_text())["settings"]
-    assert (rec["learning_rate"], rec["batch_size"]) == (3e-4, 64)
+    assert (rec["learning_rate"], rec["batch_size"]) == (1e-3, 64)
     assert se.run(p.parse_args(tuned)) == 0 and len(seen) == 2, "same settings: reused"

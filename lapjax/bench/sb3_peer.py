@@ -11,8 +11,9 @@ one batched jitted env step per control step, the goal env's own observation fea
 
 Settings (:data:`SB3_DEFAULTS`): SB3's TD3 with the HER settings of its documentation
 (``n_sampled_goal`` 4, ``"future"`` goals), the task's best reward (``log`` with action
-cost 0.05, as ``efficient``), 128x128 networks, batch 256, gamma 0.98, Gaussian action
-noise 0.2, one gradient step per env step (update-to-data 1), 2,000 steps of warm-up.
+cost 0.05, as ``efficient``), 128x128 networks, learning rate 3e-4, batch 256, gamma 0.98,
+Gaussian action noise 0.2, one gradient step per env step (update-to-data 1), 2,000 steps
+of warm-up.
 ``features = "fine"`` gives the networks lapjax's ``fine`` descriptor, computed from the
 dict observation by a features extractor (:func:`fine_goal_features`), as lapjax's own
 learners see the task; ``"flat"`` is SB3's default concatenation of the dict.
@@ -37,7 +38,8 @@ INSTALL_HINT = "pip install 'lapjax[peers]'"
 
 #: the settings of the SB3 method (every one is recorded in its result file)
 SB3_DEFAULTS: dict = {
-    "algo": "td3", "learning_rate": 1e-3, "batch_size": 256, "gamma": 0.98, "tau": 0.005,
+    # learning rate and features tuned on the development seed: docs/results/peers_tuning.md
+    "algo": "td3", "learning_rate": 3e-4, "batch_size": 256, "gamma": 0.98, "tau": 0.005,
     "buffer_size": 100_000, "learning_starts": 2_000, "train_freq": 1, "gradient_steps": 1,
     "policy_delay": 2, "action_noise_std": 0.2, "net_arch": [128, 128],
     "n_sampled_goal": 4, "goal_selection_strategy": "future",
