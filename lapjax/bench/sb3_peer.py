@@ -167,9 +167,7 @@ def _goal_env(s: dict):
                 np.asarray(info, dtype=object).reshape(-1))
             rows = self._rows[[int(i["transition"]) for i in infos]]
             k = self._split
-            full = [{"prev_state": r[:k], "action": r[k:]} for r in rows]
-            return self.env.unwrapped.compute_reward(
-                achieved_goal, desired_goal, full[0] if isinstance(info, dict) else full)
+            return self.env.unwrapped.replay_rewards(rows[:, :k], rows[:, k:], desired_goal)
 
     base = LaparoscopeEnv(descriptor="fine", reward=s["reward"], episode_length=600)
     params = base.params.replace(action_cost=float(s["action_cost"]))

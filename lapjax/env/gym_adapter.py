@@ -395,10 +395,18 @@ class LaparoscopeGoalEnv(LaparoscopeGymEnv):
                              "replay_buffer_kwargs=dict(copy_info_dict=True)") from None
         if n == 0:
             return np.zeros(shape, np.float32)
-        flat, act = np.stack(flat), np.stack(act)
+        return self.replay_rewards(np.stack(flat), np.stack(act), desired)
+
+    def replay_rewards(self, prev_state, action, desired_goal):
+        """:meth:`compute_reward` on stacked arrays: ``prev_state`` (n, k) and ``action``
+        (n, 3) of n transitions, ``desired_goal`` (..., 4) with n goals."""
+        desired = np.asarray(desired_goal, np.float32)
+        shape = desired.shape[:-1]
+        n = len(prev_state)
         goals = desired.reshape(n, -1)
         m = 1 << (n - 1).bit_length()  # the batch padded to a power of two: few compiles
         pad = lambda x: np.concatenate([x, np.repeat(x[-1:], m - n, 0)])  # noqa: E731
-        out = np.asarray(self._rewards(self.params, pad(flat), pad(act), pad(goals)))[:n]
+        out = np.asarray(self._rewards(self.params, pad(np.asarray(prev_state, np.float32)),
+                                       pad(np.asarray(action, np.float32)), pad(goals)))[:n]
         out = out.astype(np.float32).reshape(shape)
         return float(out) if shape == () else out
