@@ -209,7 +209,9 @@ def test_wandb_offline_runs_hold_the_same_series(trained, wandb_env):
         assert config["seed"] == r and config["hidden"] == "16x16"
         assert set(w["history"]) == set(tracking.TAGS)
         for tag, steps in w["history"].items():
-            assert steps == [s for s, _ in tb[RUNS[r]][tag]], tag  # no step twice, none lost
+            # the two sessions' files are read in their directories' name order, which W&B
+            # does not promise is their time order (a CI run once read the resume first)
+            assert sorted(steps) == [s for s, _ in tb[RUNS[r]][tag]], tag  # none twice, none lost
 
 
 # ---------------------------------------------------------------------------- CLI
