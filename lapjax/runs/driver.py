@@ -416,6 +416,9 @@ class _Tally:
         self.last_stats = meta.get("last_eval")
         self.final_stats = self.last_stats if self.first_chunk >= plan.bud.n_chunks else None
         self.diverged = {int(r): d for r, d in meta.get("diverged", {}).items()}
+        self.stopped = bool(meta.get("stopped", False))  # ended early at stop_at_success
+        if self.stopped:  # a resume of a run that ended at its target: nothing left to do
+            self.first_chunk, self.final_stats = plan.bud.n_chunks, self.last_stats
         self.t_start = 0.0
 
     def meta(self, plan: _Plan, chunk: int, wall: float) -> dict:
@@ -424,6 +427,8 @@ class _Tally:
              "diverged": {str(r): d for r, d in sorted(self.diverged.items())}}
         if plan.where.sharded:
             m["padded_runs"] = plan.where.padded
+        if self.stopped:
+            m["stopped"] = True
         return m
 
 
@@ -533,12 +538,23 @@ def _one_chunk(plan: _Plan, prog: _Tally, state, hp, c: int, fail_on_diverge: bo
                                             plan.eval_keys, int(plan.settings["episode_length"])),
                      plan.n_runs)
         erows, prog.last_stats = _eval_rows(ev, runs, env_steps, is_last)
+        stop_at = float(plan.settings.get("stop_at_success", 0.0))
+        if not is_last and stop_at > 0 and reached_target(prog.last_stats, prog.diverged,
+                                                          stop_at):
+            is_last = prog.stopped = True  # this evaluation is the final one
+            erows = [row[:-1] + [1] for row in erows]
         if plan.writer:
             _append_csv(plan.out / "eval.csv", erows)
         prog.eval_rows += len(erows)
         if is_last:
             prog.final_stats = prog.last_stats
     return state, hp, out, rows, erows
+
+
+def reached_target(stats: list[dict], diverged: dict, stop_at: float) -> bool:
+    """``stop_at_success``: every run not in ``diverged`` has an evaluation success rate
+    of at least ``stop_at`` (true when every run diverged: none has anything left to learn)."""
+    return all(s["success_rate"] >= stop_at for r, s in enumerate(stats) if r not in diverged)
 
 
 def _chunk_info(plan: _Plan, prog: _Tally, out: ChunkOut, iters: int, dt: float) -> dict:
@@ -565,6 +581,10 @@ def _finish(plan: _Plan, prog: _Tally, state, plot: bool) -> dict:
     wall = prog.wall_before + (time.time() - prog.t_start)
     counters = to_host((state.env_steps, state.updates), plan.n_runs)
     summary = _summary(plan.runs, prog.final_stats, counters, wall, prog.diverged)
+    if prog.stopped:
+        summary["stopped_at_success"] = float(plan.settings["stop_at_success"])
+        summary["note"] += ("; the runs ended before their budget, at the first evaluation "
+                            "where every run reached stop_at_success")
     if plan.writer:
         (plan.out / "summary.json").write_text(jsonout.dumps(summary, indent=1))
         if plot:
@@ -617,6 +637,8 @@ def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progr
             bar.chunk(info)
             if on_chunk is not None:
                 on_chunk({k: info[k] for k in ("env_steps", "success", "eval")})
+            if prog.stopped:  # every run reached stop_at_success at this chunk's evaluation
+                break
             if agree(stop["stop"]) and c != last:
                 raise Interrupted(
                     f"interrupted ({stop.get('signal') or 'stop'}): stopped after chunk {c + 1} "

@@ -130,6 +130,9 @@ KEYS: tuple[Key, ...] = (
     _k("seed_offset", "static", "int", 0, "runs",
        "first seed (runs use `seed_offset` .. `seed_offset + seeds - 1`)", **_I0,
        hi=SEED_MAX, rule="seed_offset + seeds - 1 <= 2³² − 1 (uint32 PRNG seeds)"),
+    _k("stop_at_success", "static", "float", 0.0, "budget",
+       "end the runs at the first evaluation where every run (a diverged one apart) has at "
+       "least this success rate; 0: train the whole budget", bounds=(UNIT,), optional=True),
     _k("eval_n", "static", "int", 1000, "runs", "evaluation lesions", **_I1),
     _k("eval_every", "static", "int", 120_000, "budget", "env steps between evaluations",
        **_I1),
@@ -304,7 +307,7 @@ def _check_key(k: str, v):
         for x in _each(v):
             if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
                 raise InputError(f"{k}: got {x!r}, allowed a finite number")
-            if key.kind == "numeric":
+            if key.kind in ("numeric", "static"):  # env keys: in _check_ranges
                 for b in key.bounds:
                     if not b.ok(x):
                         raise InputError(f"{k}: got {x}, allowed {b.text}")
