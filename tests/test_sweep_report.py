@@ -334,7 +334,7 @@ def test_seed_offsets_merge_into_one_setting_and_per_eval_columns_are_not_settin
 
 @pytest.mark.parametrize("name", ["lr_grid", "reward_shaping", "paper_descriptors", "reward_her",
                                   "task_precision", "paper_descriptors_fast",
-                                  "reward_action_cost"])
+                                  "reward_action_cost", "reward_action_cost_her", "reward_95"])
 def test_shipped_sweep_files_load_and_their_headers_say_the_run_count(name):
     import re
     from pathlib import Path
@@ -372,6 +372,26 @@ def test_shipped_sweep_files_load_and_their_headers_say_the_run_count(name):
         assert set(spec.static["reward"]) <= set(her.static["reward"])
         assert (spec.preset, spec.seeds) == (her.preset, her.seeds)
         assert {k: v for k, v in spec.fixed.items() if k != "her_ratio"} == her.fixed
+    if name == "reward_action_cost_her":  # reward_her's relabelled cells, cost off and on
+        her = sweep.load(path.with_name("reward_her.toml"))
+        assert spec.grid == {"env.action_cost": [0.0, 0.05]} and spec.fixed["her_ratio"] == 0.8
+        assert set(spec.static["reward"]) <= set(her.static["reward"])
+        assert (spec.preset, spec.seeds) == (her.preset, her.seeds)
+        assert {k: v for k, v in spec.fixed.items() if k != "her_ratio"} == her.fixed
+    if name == "reward_95":  # reward_her's no-relabelling cells carried to a longer budget
+        from lapjax.train import presets, program
+
+        her = sweep.load(path.with_name("reward_her.toml"))
+        assert spec.fixed["her_ratio"] == 0.0 and not spec.grid
+        assert set(spec.static["reward"]) <= set(her.static["reward"])
+        assert (spec.preset, spec.seeds) == (her.preset, her.seeds)
+        same = {"total_steps", "her_ratio"}
+        assert ({k: v for k, v in spec.fixed.items() if k not in same}
+                == {k: v for k, v in her.fixed.items() if k not in same})
+        s = {**presets.preset(spec.preset), **spec.fixed}
+        b = program.budget(s)
+        assert b.last_iters == b.chunk_iters  # whole chunks: no short last chunk
+        assert spec.fixed["total_steps"] > her.fixed["total_steps"]
     if name == "task_precision":  # the tolerances tighten together, crossed with the step
         assert spec.zip["env.tol_fixed_point"] == spec.zip["env.tol_tip"] == [0.005, 0.002,
                                                                                 0.001]
