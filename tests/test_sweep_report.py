@@ -334,7 +334,8 @@ def test_seed_offsets_merge_into_one_setting_and_per_eval_columns_are_not_settin
 
 @pytest.mark.parametrize("name", ["lr_grid", "reward_shaping", "paper_descriptors", "reward_her",
                                   "task_precision", "paper_descriptors_fast",
-                                  "reward_action_cost", "reward_action_cost_her", "reward_95"])
+                                  "reward_action_cost", "reward_action_cost_her", "reward_95",
+                                  "reward_95_her", "reward_95_sparse"])
 def test_shipped_sweep_files_load_and_their_headers_say_the_run_count(name):
     import re
     from pathlib import Path
@@ -378,16 +379,25 @@ def test_shipped_sweep_files_load_and_their_headers_say_the_run_count(name):
         assert set(spec.static["reward"]) <= set(her.static["reward"])
         assert (spec.preset, spec.seeds) == (her.preset, her.seeds)
         assert {k: v for k, v in spec.fixed.items() if k != "her_ratio"} == her.fixed
-    if name == "reward_95":  # reward_her's no-relabelling cells carried to a longer budget
+    if name.startswith("reward_95"):  # reward_her's cells carried to a longer budget
         from lapjax.train import presets, program
 
         her = sweep.load(path.with_name("reward_her.toml"))
-        assert spec.fixed["her_ratio"] == 0.0 and not spec.grid
-        assert set(spec.static["reward"]) <= set(her.static["reward"])
+        if name == "reward_95":  # the four rewards that learn without relabelling
+            assert spec.fixed["her_ratio"] == 0.0 and not spec.grid
+            assert set(spec.static["reward"]) <= set(her.static["reward"])
+        elif name == "reward_95_her":  # every reward, relabelled
+            assert spec.grid == {"her_ratio": [0.8]} and "her_ratio" not in spec.fixed
+            assert spec.static["reward"] == her.static["reward"]
+        else:  # sparse without relabelling
+            assert spec.fixed["her_ratio"] == 0.0 and spec.fixed["reward"] == "sparse"
+            assert not spec.grid and not spec.static
         assert (spec.preset, spec.seeds) == (her.preset, her.seeds)
-        same = {"total_steps", "her_ratio"}
+        same = {"total_steps", "her_ratio", "reward", "env.shaping_gamma"}
         assert ({k: v for k, v in spec.fixed.items() if k not in same}
                 == {k: v for k, v in her.fixed.items() if k not in same})
+        if spec.static.get("reward") and "potential" in spec.static["reward"]:
+            assert spec.fixed["env.shaping_gamma"] == her.fixed["env.shaping_gamma"]
         s = {**presets.preset(spec.preset), **spec.fixed}
         b = program.budget(s)
         assert b.last_iters == b.chunk_iters  # whole chunks: no short last chunk
