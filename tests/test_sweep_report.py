@@ -335,7 +335,7 @@ def test_seed_offsets_merge_into_one_setting_and_per_eval_columns_are_not_settin
 @pytest.mark.parametrize("name", ["lr_grid", "reward_shaping", "paper_descriptors", "reward_her",
                                   "task_precision", "paper_descriptors_fast",
                                   "reward_action_cost", "reward_action_cost_her", "reward_95",
-                                  "reward_95_her", "reward_95_sparse"])
+                                  "reward_95_her", "reward_95_sparse", "reward_95_cost"])
 def test_shipped_sweep_files_load_and_their_headers_say_the_run_count(name):
     import re
     from pathlib import Path
@@ -389,11 +389,16 @@ def test_shipped_sweep_files_load_and_their_headers_say_the_run_count(name):
         elif name == "reward_95_her":  # every reward, relabelled
             assert spec.grid == {"her_ratio": [0.8]} and "her_ratio" not in spec.fixed
             assert spec.static["reward"] == her.static["reward"]
-        else:  # sparse without relabelling
+        elif name == "reward_95_sparse":  # sparse without relabelling
             assert spec.fixed["her_ratio"] == 0.0 and spec.fixed["reward"] == "sparse"
             assert not spec.grid and not spec.static
+        else:  # log with the action cost: reward_action_cost*.toml's cells, longer
+            cost = sweep.load(path.with_name("reward_action_cost.toml"))
+            assert spec.fixed["reward"] == "log" and "log" in cost.static["reward"]
+            assert 0 < spec.fixed["env.action_cost"] in cost.grid["env.action_cost"]
+            assert spec.grid == {"her_ratio": [0.0, 0.8]} and not spec.static
         assert (spec.preset, spec.seeds) == (her.preset, her.seeds)
-        same = {"total_steps", "her_ratio", "reward", "env.shaping_gamma"}
+        same = {"total_steps", "her_ratio", "reward", "env.shaping_gamma", "env.action_cost"}
         assert ({k: v for k, v in spec.fixed.items() if k not in same}
                 == {k: v for k, v in her.fixed.items() if k not in same})
         if spec.static.get("reward") and "potential" in spec.static["reward"]:
