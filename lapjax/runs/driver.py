@@ -118,14 +118,15 @@ def check_finite(out: ChunkOut, runs: list[dict], start_iter: int, num_envs: int
                             "last good checkpoint is kept")
 
 
-def _eval_rows(ev: EvalOut, runs, env_steps: int, final: bool) -> tuple[list[list], list[dict]]:
-    rows, stats = [], []
-    for r, run in enumerate(runs):
-        s = summarize_eval(jax.tree.map(lambda x: x[r], ev))
-        stats.append(s)
-        rows.append([run["run"], run["seed"], env_steps] +
-                    [s[k] for k in EVAL_FIELDS[3:-1]] + [int(final)])
-    return rows, stats
+def _eval_stats(ev: EvalOut, n_runs: int) -> list[dict]:
+    """``summarize_eval`` of each run's evaluation."""
+    return [summarize_eval(jax.tree.map(lambda x: x[r], ev)) for r in range(n_runs)]
+
+
+def _eval_rows(stats: list[dict], runs, env_steps: int, final: bool) -> list[list]:
+    """The ``eval.csv`` rows of one evaluation, one per run."""
+    return [[run["run"], run["seed"], env_steps] + [s[k] for k in EVAL_FIELDS[3:-1]] + [int(final)]
+            for run, s in zip(runs, stats)]
 
 
 class Interrupted(KeyboardInterrupt):
@@ -537,12 +538,12 @@ def _one_chunk(plan: _Plan, prog: _Tally, state, hp, c: int, fail_on_diverge: bo
         ev = to_host(plan.programs.evaluate(policy_params(state, plan.settings), hp,
                                             plan.eval_keys, int(plan.settings["episode_length"])),
                      plan.n_runs)
-        erows, prog.last_stats = _eval_rows(ev, runs, env_steps, is_last)
+        prog.last_stats = _eval_stats(ev, len(runs))
         stop_at = float(plan.settings.get("stop_at_success", 0.0))
         if not is_last and stop_at > 0 and reached_target(prog.last_stats, prog.diverged,
                                                           stop_at):
             is_last = prog.stopped = True  # this evaluation is the final one
-            erows = [row[:-1] + [1] for row in erows]
+        erows = _eval_rows(prog.last_stats, runs, env_steps, is_last)
         if plan.writer:
             _append_csv(plan.out / "eval.csv", erows)
         prog.eval_rows += len(erows)
