@@ -1,20 +1,20 @@
-"""One table and one figure from several ``lapjax bench sample-efficiency`` result directories.
+"""The held-out table and figure of ``lapjax bench sample-efficiency`` result directories.
 
-The held-out runs of the methods have their own seed counts and budgets (a peer may run
-5 seeds where its CPU cost forces it), so each is its own benchmark invocation and
-directory; this script puts their ``results.json`` and ``curves.csv`` side by side:
+One benchmark invocation runs every method with its own seed count, evaluation interval
+and budget (``--seeds-of``, ``--eval-every-of``, ``--budget-of``: a peer may run 5 seeds
+where its CPU cost forces it) into one directory; this script writes its ``results.json``
+and ``curves.csv`` as the README's table (several directories side by side if given):
 
-    python benchmarks/heldout_table.py docs/results/heldout_efficient docs/results/heldout_peers \
-        --png docs/img/heldout_methods.png
+    python benchmarks/heldout_table.py docs/results/heldout --png docs/img/heldout_methods.png
 
 The table: per method, seeds, env steps / updates / run seconds to 90 % and 95 % (median
 over seeds, censored seeds kept as "n.r."; how many reached; the seconds of a lapjax
 method are its vmapped seeds' together, a brax peer's one seed's), compile seconds, and the
 median success over seeds at 20k, 30k, 50k, 100k and 1M env steps (the evaluation nearest to
-each, within 5 %; "–" where the method has none there). The figure: success vs env steps
-(log scale), median over seeds with a min..max band. Below the table: the probability
-of improvement of every pair of methods at every checkpoint both evaluated (success,
-stratified-bootstrap 95 % CI).
+each, within 5 %; "–" where the method has none there); last, the paper's values read
+off its figures. The figure: success vs env steps (log scale), median over seeds with a
+min..max band. Below the table: the probability of improvement of every pair of methods
+at every checkpoint both evaluated (success, stratified-bootstrap 95 % CI).
 """
 
 from __future__ import annotations
@@ -43,7 +43,8 @@ def load(dirs: list[Path]) -> tuple[list[dict], dict]:
     for d in dirs:
         rep = json.loads((d / "results.json").read_text())
         for m in rep["methods"]:
-            rows.append({**m, "protocol": rep["protocol"]})
+            # a row's own protocol where the benchmark wrote one (--seeds-of and the like)
+            rows.append({"protocol": rep["protocol"], **m})
         with open(d / "curves.csv") as fh:
             for r in csv.DictReader(fh):
                 curves.setdefault(r["method"], {}).setdefault(int(r["seed"]), []).append(
@@ -127,7 +128,21 @@ def table(rows: list[dict], curves: dict) -> str:
             f"{r['compile_s']:.0f} | "
             + " | ".join("–" if v is None else f"{100 * v:.1f} %" for v in succ)
             + f" | {r['final_median_ratio_to_min']['median']:.2f} |")
+    out.append(paper_row())
     return "\n".join(out)
+
+
+def paper_row() -> str:
+    """The paper's reported values (descriptor two; mean over its 10 training sessions)
+    as a table row: no success rate, so only its convergence bound in env steps."""
+    from lapjax.bench.sample_efficiency import PAPER_REPORTED
+
+    p = PAPER_REPORTED["descriptor two (paper20)"]
+    cells = [f"converges after ~{p['episodes_to_converge']} episodes, ≤ "
+             f"{_k(p['max_env_steps_to_converge'])} env steps (no success rate reported)"]
+    cells += ["–"] * (4 + len(AT))
+    return (f"| paper, descriptor two (read off Figs. 14-17) | 10 sessions | "
+            + " | ".join(cells) + f" | ~{p['steps_to_target_converged']:.0f} steps to target |")
 
 
 def plot(curves: dict, png: Path) -> None:

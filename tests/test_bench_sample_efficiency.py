@@ -137,7 +137,10 @@ def test_rerun_reuses_finished_methods(smoke, tmp_path):
                                   ["--peer-set", "efficient:lr=1"], ["--peer-set", "sac:seed=3"],
                                   ["--peer-set", "sac-utd-1:learning_rate"],
                                   ["--peer-set", "sb3-td3-her:nope=1"],
-                                  ["--peer-set", "sb3-td3-her:algo=sac"]])
+                                  ["--peer-set", "sb3-td3-her:algo=sac"],
+                                  ["--seeds-of", "sac=0"], ["--seeds-of", "nope=3"],
+                                  ["--eval-every-of", "fast=-1"],
+                                  ["--seeds-of", "sac=10", "--seed-offset", "4294967290"]])
 def test_bad_flags_exit_2(argv, tmp_path):
     res = subprocess.run([sys.executable, "-m", "lapjax.cli", "bench", "sample-efficiency",
                           "--out", str(tmp_path), *argv], capture_output=True, text=True,
@@ -233,6 +236,45 @@ def test_seed_offset_trains_the_seeds_asked_for(tmp_path, monkeypatch):
     assert seen == [100, 101]
     rep = json.loads((tmp_path / "results.json").read_text())
     assert rep["protocol"]["seed_offset"] == 100 and rep["protocol"]["lesion_seed"] == 1
+
+
+def test_each_method_runs_its_own_seeds_and_evaluation_interval(tmp_path, monkeypatch):
+    """--seeds-of / --eval-every-of give one method of an invocation its own seed count and
+    evaluation interval: it trains those, its file and its results.json row record them,
+    a rerun with the same flags reuses it, and a rerun with another count reruns only it."""
+    from lapjax.bench import peers
+
+    calls, seen = [], []
+
+    def lapjax_run(method, settings, *, seeds, seed_offset, eval_every, **kw):
+        calls.append((method, seeds, eval_every))
+        return _stub([], lambda o, n: range(o, o + n))(
+            method, settings, seeds=seeds, seed_offset=seed_offset, eval_every=eval_every, **kw)
+
+    monkeypatch.setattr(se, "run_lapjax", lapjax_run)
+    monkeypatch.setattr(peers, "train_peer", lambda m, *, seed, eval_every, **kw: seen.append(
+        (seed, eval_every)) or {"curve": [{**POINT, "elapsed_s": 1.0}], "compile_s": 0.0,
+                               "hparams": {}, "wall_s": 1.0, "params_count_total": 1})
+
+    def run(n_sac):
+        argv = _args(tmp_path, methods="efficient,sac", seeds=2, seed_offset=100)
+        argv.seeds_of, argv.eval_every_of = [f"sac={n_sac}"], ["sac=500"]
+        assert se.run(argv) == 0
+        return json.loads((tmp_path / "results.json").read_text())
+
+    rep = run(3)
+    assert calls == [("efficient", 2, 1000)], "--seeds and (smoke) --eval-every"
+    assert seen == [(100, 500), (101, 500), (102, 500)]
+    rows = {r["method"]: r for r in rep["methods"]}
+    assert rows["sac"]["seeds"] == 3 and rows["efficient"]["seeds"] == 2
+    assert rows["sac"]["protocol"]["seeds"] == 3 and rows["sac"]["protocol"]["eval_every"] == 500
+    assert rows["efficient"]["protocol"]["eval_every"] == 1000
+    assert json.loads((tmp_path / "sac.json").read_text())["protocol"] == rows["sac"]["protocol"]
+    run(3)
+    assert len(calls) == 1 and len(seen) == 3, "same flags: both reused"
+    rep = run(4)
+    assert len(calls) == 1, "efficient reused"
+    assert seen[3:] == [(100, 500), (101, 500), (102, 500), (103, 500)], "sac rerun"
 
 
 def test_a_reused_peer_with_other_settings_is_rerun(tmp_path, monkeypatch, capsys):

@@ -20,8 +20,9 @@ def _mod():
     return mod
 
 
-def _write(d: Path, method: str, curves: dict) -> None:
-    """A minimal result directory as lapjax bench sample-efficiency writes it."""
+def _write(d: Path, method: str, curves: dict, own_protocol: dict | None = None) -> None:
+    """A minimal result directory as lapjax bench sample-efficiency writes it (a row
+    with its own protocol, as --seeds-of and the like write, where given)."""
     d.mkdir()
     reach = {"per_seed": [None] * len(curves), "reached": 0, "seeds": len(curves),
              "median": None, "median_ci": [None, None]}
@@ -29,6 +30,8 @@ def _write(d: Path, method: str, curves: dict) -> None:
            "env_steps_to_90": reach, "env_steps_to_95": reach,
            "updates_to_95": {"median": None}, "wall_s_to_95": {"median": None},
            "final_median_ratio_to_min": {"median": 1.0}}
+    if own_protocol:
+        row["protocol"] = own_protocol
     (d / "results.json").write_text(json.dumps({"protocol": {"seed_offset": 100},
                                                 "methods": [row]}))
     with open(d / "curves.csv", "w", newline="") as fh:
@@ -46,7 +49,7 @@ def test_checkpoints_and_probability_of_improvement(tmp_path):
     # brax-like evaluation points: 20,704 is within 5 % of 20k, 11,376 is not of 10k
     b = {100: [(11_376, 0.1), (20_704, 0.8)], 101: [(11_376, 0.2), (20_704, 0.7)]}
     _write(tmp_path / "a", "A", a)
-    _write(tmp_path / "b", "B", b)
+    _write(tmp_path / "b", "B", b, own_protocol={"seed_offset": 7})
     rows, curves = ht.load([tmp_path / "a", tmp_path / "b"])
     assert [r["method"] for r in rows] == ["A", "B"]
     assert ht.per_seed_at(curves["B"], 20_000) == [0.8, 0.7]
@@ -62,6 +65,10 @@ def test_checkpoints_and_probability_of_improvement(tmp_path):
     assert lo <= imp[0]["p"] <= hi and imp[0]["separated"] == (not lo <= 0.5 <= hi)
     text = ht.table(rows, curves)
     assert "| `A` | 3 (from 100) |" in text and "90.0 %" in text and "75.0 %" in text
+    assert "| `B` | 2 (from 7) |" in text, "a row's own protocol before the directory's"
     assert "(3 seeds together)" in text and "(2 seeds together)" in text  # not peers
+    lines = text.splitlines()
+    assert lines[-1].startswith("| paper, descriptor two") and "240k env steps" in lines[-1]
+    assert {line.count("|") for line in lines} == {lines[0].count("|")}, "every row's cells"
     assert ht._timed({"method": "ppo-256", "seeds": 10}) == "per seed"
     assert "5.5" not in ht.improvement_table(imp) and "0.92" in ht.improvement_table(imp)

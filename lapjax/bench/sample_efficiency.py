@@ -49,6 +49,13 @@ Methods (``--methods``, comma-separated; default all):
   without it);
 * the paper's reported values are a reference row, read off its text and Figs. 14-17.
 
+The protocol (``--seeds``, ``--seed-offset``, ``--eval-every``, ``--eval-n``,
+``--lesion-seed``) is every method's; ``--seeds-of``, ``--eval-every-of`` and
+``--budget-of METHOD=N`` give one method its own seed count, evaluation interval and
+budget, so one invocation runs a table whose peers use fewer seeds where their CPU cost
+forces it (``benchmarks/heldout.sh``); each method's row in ``results.json`` records its
+own protocol.
+
 Output (``--out DIR``, default ``runs/bench-sample-efficiency``): ``METHOD.json`` per
 method (written when it finishes; a rerun skips finished methods with the same
 protocol and the same settings, a lapjax preset's or a peer's, so an interrupted
@@ -155,6 +162,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="env steps per seed of the paper methods (paper: 2000 x 600 = 1.2M)")
     p.add_argument("--budget-of", action="append", default=[], metavar="METHOD=STEPS",
                    help="env-step budget of one method (repeatable), e.g. fast=400000")
+    p.add_argument("--seeds-of", action="append", default=[], metavar="METHOD=N",
+                   help="seeds of one method (repeatable), e.g. sb3-td3-her=5 where a peer's "
+                        "CPU cost forces fewer than --seeds")
+    p.add_argument("--eval-every-of", action="append", default=[], metavar="METHOD=STEPS",
+                   help="env steps between one method's evaluations (repeatable), e.g. "
+                        "fast=200000")
     p.add_argument("--peer-set", action="append", default=[], metavar="METHOD:KEY=VALUE",
                    help="a brax peer's keyword (e.g. sac-utd-1:learning_rate=1e-3) or its "
                         "task (reward=log, action_cost=0.05), repeatable; recorded in the "
@@ -528,8 +541,13 @@ def plot(out: Path, results: list[dict]) -> None:
 
 
 def _protocol(args, method: str, budget: int) -> dict:
-    proto = {"seeds": args.seeds, "eval_every": args.eval_every, "eval_n": args.eval_n,
-             "lesion_seed": args.lesion_seed, "budget": budget, "smoke": bool(args.smoke)}
+    """What a method's result file must record to be reused: its seeds, evaluation
+    interval and budget (its own where ``--seeds-of`` / ``--eval-every-of`` /
+    ``--budget-of`` name it) and the evaluation set."""
+    proto = {"seeds": args.seeds_of.get(method, args.seeds),
+             "eval_every": args.eval_every_of.get(method, args.eval_every),
+             "eval_n": args.eval_n, "lesion_seed": args.lesion_seed, "budget": budget,
+             "smoke": bool(args.smoke)}
     if args.seed_offset:  # absent at 0, as in the files written before the flag existed
         proto["seed_offset"] = args.seed_offset
     return proto
@@ -560,9 +578,6 @@ def _parse(args) -> tuple[list[str], dict, str | None]:
             raise InputError(f"--{name.replace('_', '-')}: got {v}, allowed >= 1")
     if args.lesion_seed < 0:
         raise InputError(f"--lesion-seed: got {args.lesion_seed}, allowed >= 0")
-    if not 0 <= args.seed_offset <= settings_table.SEED_MAX - args.seeds + 1:
-        raise InputError(f"--seed-offset: got {args.seed_offset}, allowed 0.."
-                         f"{settings_table.SEED_MAX - args.seeds + 1} with --seeds {args.seeds}")
     args.peer_overrides = {}
     for item in args.peer_set:
         from lapjax.bench import peers
@@ -586,14 +601,26 @@ def _parse(args) -> tuple[list[str], dict, str | None]:
             raise InputError(f"--peer-set: got {item!r}, allowed keys other than "
                              f"{', '.join(sorted(refused))}")
         args.peer_overrides.setdefault(m, {})[k] = presets.parse_value(v)
-    budgets = {}
-    for item in args.budget_of:
+    budgets = _per_method(args.budget_of, "--budget-of", "STEPS")
+    args.seeds_of = _per_method(args.seeds_of, "--seeds-of", "N")
+    args.eval_every_of = _per_method(args.eval_every_of, "--eval-every-of", "STEPS")
+    top = max([args.seeds, *args.seeds_of.values()])
+    if not 0 <= args.seed_offset <= settings_table.SEED_MAX - top + 1:
+        raise InputError(f"--seed-offset: got {args.seed_offset}, allowed 0.."
+                         f"{settings_table.SEED_MAX - top + 1} with {top} seeds")
+    return methods, budgets, note
+
+
+def _per_method(items: list[str], flag: str, what: str) -> dict[str, int]:
+    """``METHOD=VALUE`` items of a repeatable per-method flag as {method: positive int}."""
+    out = {}
+    for item in items:
         m, _, v = item.partition("=")
         if m not in ALL_METHODS or not v.isdigit() or int(v) < 1:
-            raise InputError(f"--budget-of: got {item!r}, allowed METHOD=STEPS with METHOD in "
-                             f"{', '.join(ALL_METHODS)} and STEPS >= 1")
-        budgets[m] = int(v)
-    return methods, budgets, note
+            raise InputError(f"{flag}: got {item!r}, allowed METHOD={what} with METHOD in "
+                             f"{', '.join(ALL_METHODS)} and {what} >= 1")
+        out[m] = int(v)
+    return out
 
 
 def run(args) -> int:
@@ -601,6 +628,7 @@ def run(args) -> int:
     methods, budgets, note = _parse(args)
     if args.smoke:
         args.eval_every, args.eval_n = min(args.eval_every, 1000), min(args.eval_n, 16)
+        args.eval_every_of = {m: min(v, 1000) for m, v in args.eval_every_of.items()}
         args.budget = min(args.budget, 2000)
     out = Path(args.out)
     try:
@@ -623,15 +651,16 @@ def run(args) -> int:
             s = method_settings(m, budget=args.budget, smoke=args.smoke)
             budget = budgets.get(m, 2000 if args.smoke else s["total_steps"])
         proto = _protocol(args, m, budget)
+        seeds, eval_every = proto["seeds"], proto["eval_every"]
         path = out / (m.replace("/", "_") + ".json")
         # the settings file the method's run writes (JSON round trip)
         if m in PEER_METHODS:
-            wanted = peer_settings(m, total_steps=budget, eval_every=args.eval_every,
+            wanted = peer_settings(m, total_steps=budget, eval_every=eval_every,
                                    smoke=args.smoke, overrides=args.peer_overrides.get(m))
         else:
             s = presets.apply_overrides(s, {"total_steps": budget})
             wanted = json.loads(json.dumps(_jsonable(run_settings(
-                s, seeds=args.seeds, eval_every=args.eval_every, eval_n=args.eval_n,
+                s, seeds=seeds, eval_every=eval_every, eval_n=args.eval_n,
                 lesion_seed=args.lesion_seed, seed_offset=args.seed_offset))))
         if path.exists():
             old = json.loads(path.read_text())
@@ -647,14 +676,14 @@ def run(args) -> int:
                 results.append(old)
                 continue
             log(f"{m}: {path} is from another protocol or other settings; running it again")
-        log(f"{m}: {args.seeds} seeds x {budget} env steps")
+        log(f"{m}: {seeds} seeds x {budget} env steps")
         if m in PEER_METHODS:
-            res = run_peer(m, seeds=args.seeds, eval_every=args.eval_every, eval_n=args.eval_n,
+            res = run_peer(m, seeds=seeds, eval_every=eval_every, eval_n=args.eval_n,
                            lesion_seed=args.lesion_seed, total_steps=budget, smoke=args.smoke,
                            seed_offset=args.seed_offset, log=log,
                            overrides=args.peer_overrides.get(m))
         else:
-            res = run_lapjax(m, s, seeds=args.seeds, eval_every=args.eval_every,
+            res = run_lapjax(m, s, seeds=seeds, eval_every=eval_every,
                              eval_n=args.eval_n, lesion_seed=args.lesion_seed,
                              seed_offset=args.seed_offset, log=log)
         res["protocol"] = proto
@@ -663,7 +692,9 @@ def run(args) -> int:
         tmp.replace(path)
         results.append(res)
 
-    rows = [summarize_method(r) for r in results]
+    # each row says its own protocol: with --seeds-of / --eval-every-of / --budget-of the
+    # methods of one invocation differ in seeds, evaluation interval and budget
+    rows = [{**summarize_method(r), "protocol": r["protocol"]} for r in results]
     from lapjax.runs.devices import device_record
 
     report = {"device": device_record(),

@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# The held-out table of README "Results: sample efficiency": every method in one
+# `lapjax bench sample-efficiency` invocation, trained on seeds never used while tuning
+# (100 ...) and scored on lesion seed 1. Each method has its own seed count, evaluation
+# interval and budget; the brax SAC and SB3 peers run 5 seeds where their CPU cost forces
+# it. A method whose result file in OUT records its current settings and this protocol
+# is reused, so an interrupted run loses at most the method it was running.
+#
+#   bash benchmarks/heldout.sh [OUT]        (default runs/heldout; sb3-td3-her needs
+#                                            pip install -e '.[peers]')
+#   python benchmarks/heldout_table.py OUT --png docs/img/heldout_methods.png
+set -euo pipefail
+OUT=${1:-runs/heldout}
+exec lapjax bench sample-efficiency \
+    --methods efficient,fast,sac-utd-1,sac-utd-2,sac-utd-1-paper,sb3-td3-her,ppo-256,ppo-1024 \
+    --seeds 10 --seed-offset 100 --lesion-seed 1 --eval-every 10000 \
+    --budget-of efficient=100000 \
+    --eval-every-of fast=200000 \
+    --seeds-of sac-utd-1=5 --budget-of sac-utd-1=50000 \
+    --seeds-of sac-utd-2=5 --budget-of sac-utd-2=50000 \
+    --seeds-of sac-utd-1-paper=5 --budget-of sac-utd-1-paper=50000 \
+    --seeds-of sb3-td3-her=5 --budget-of sb3-td3-her=30000 \
+    --budget-of ppo-256=1000000 --eval-every-of ppo-256=100000 \
+    --budget-of ppo-1024=1000000 --eval-every-of ppo-1024=100000 \
+    --no-plot --out "$OUT"
