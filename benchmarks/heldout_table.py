@@ -7,6 +7,8 @@ and ``curves.csv`` as the README's table (several directories side by side if gi
 
     python benchmarks/heldout_table.py docs/results/heldout --png docs/img/heldout_methods.png
 
+(``docs/results/heldout`` holds the committed results of ``bash benchmarks/heldout.sh``.)
+
 The table: per method, seeds, env steps / updates / run seconds to 90 % and 95 % (median
 over seeds, censored seeds kept as "n.r."; how many reached; the seconds of a lapjax
 method are its vmapped seeds' together, a brax peer's one seed's), compile seconds, and the
@@ -140,9 +142,10 @@ def paper_row() -> str:
     p = PAPER_REPORTED["descriptor two (paper20)"]
     cells = [f"converges after ~{p['episodes_to_converge']} episodes, ≤ "
              f"{_k(p['max_env_steps_to_converge'])} env steps (no success rate reported)"]
-    cells += ["–"] * (4 + len(AT))
-    return (f"| paper, descriptor two (read off Figs. 14-17) | 10 sessions | "
-            + " | ".join(cells) + f" | ~{p['steps_to_target_converged']:.0f} steps to target |")
+    cells += ["–"] * (5 + len(AT))
+    return (f"| paper, descriptor two (read off Figs. 14-17; ~"
+            f"{p['steps_to_target_converged']:.0f} steps to target in training) | 10 sessions | "
+            + " | ".join(cells) + " |")
 
 
 def plot(curves: dict, png: Path) -> None:

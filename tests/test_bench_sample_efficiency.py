@@ -139,7 +139,7 @@ def test_rerun_reuses_finished_methods(smoke, tmp_path):
                                   ["--peer-set", "sb3-td3-her:nope=1"],
                                   ["--peer-set", "sb3-td3-her:algo=sac"],
                                   ["--seeds-of", "sac=0"], ["--seeds-of", "nope=3"],
-                                  ["--eval-every-of", "fast=-1"],
+                                  ["--eval-every-of", "fast=-1"], ["--seeds-of", "sac=²"],
                                   ["--seeds-of", "sac=10", "--seed-offset", "4294967290"]])
 def test_bad_flags_exit_2(argv, tmp_path):
     res = subprocess.run([sys.executable, "-m", "lapjax.cli", "bench", "sample-efficiency",
@@ -256,9 +256,9 @@ def test_each_method_runs_its_own_seeds_and_evaluation_interval(tmp_path, monkey
         (seed, eval_every)) or {"curve": [{**POINT, "elapsed_s": 1.0}], "compile_s": 0.0,
                                "hparams": {}, "wall_s": 1.0, "params_count_total": 1})
 
-    def run(n_sac):
+    def run(n_sac, every=500):
         argv = _args(tmp_path, methods="efficient,sac", seeds=2, seed_offset=100)
-        argv.seeds_of, argv.eval_every_of = [f"sac={n_sac}"], ["sac=500"]
+        argv.seeds_of, argv.eval_every_of = [f"sac={n_sac}"], [f"sac={every}"]
         assert se.run(argv) == 0
         return json.loads((tmp_path / "results.json").read_text())
 
@@ -275,6 +275,8 @@ def test_each_method_runs_its_own_seeds_and_evaluation_interval(tmp_path, monkey
     rep = run(4)
     assert len(calls) == 1, "efficient reused"
     assert seen[3:] == [(100, 500), (101, 500), (102, 500), (103, 500)], "sac rerun"
+    run(4, every=5000)  # --smoke caps an own interval as it caps --eval-every
+    assert seen[7:] == [(100, 1000), (101, 1000), (102, 1000), (103, 1000)]
 
 
 def test_a_reused_peer_with_other_settings_is_rerun(tmp_path, monkeypatch, capsys):

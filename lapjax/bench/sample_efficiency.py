@@ -604,7 +604,7 @@ def _parse(args) -> tuple[list[str], dict, str | None]:
     budgets = _per_method(args.budget_of, "--budget-of", "STEPS")
     args.seeds_of = _per_method(args.seeds_of, "--seeds-of", "N")
     args.eval_every_of = _per_method(args.eval_every_of, "--eval-every-of", "STEPS")
-    top = max([args.seeds, *args.seeds_of.values()])
+    top = max([args.seeds, *(n for m, n in args.seeds_of.items() if m in methods)])
     if not 0 <= args.seed_offset <= settings_table.SEED_MAX - top + 1:
         raise InputError(f"--seed-offset: got {args.seed_offset}, allowed 0.."
                          f"{settings_table.SEED_MAX - top + 1} with {top} seeds")
@@ -616,7 +616,7 @@ def _per_method(items: list[str], flag: str, what: str) -> dict[str, int]:
     out = {}
     for item in items:
         m, _, v = item.partition("=")
-        if m not in ALL_METHODS or not v.isdigit() or int(v) < 1:
+        if m not in ALL_METHODS or not (v.isascii() and v.isdigit()) or int(v) < 1:
             raise InputError(f"{flag}: got {item!r}, allowed METHOD={what} with METHOD in "
                              f"{', '.join(ALL_METHODS)} and {what} >= 1")
         out[m] = int(v)
@@ -698,6 +698,8 @@ def run(args) -> int:
     from lapjax.runs.devices import device_record
 
     report = {"device": device_record(),
+              # the invocation's flags; a method's own seeds, interval and budget are in
+              # its row's "protocol"
               "protocol": {"seeds": args.seeds, "seed_offset": args.seed_offset,
                            "eval_every": args.eval_every,
                            "eval_n": args.eval_n, "lesion_seed": args.lesion_seed,
