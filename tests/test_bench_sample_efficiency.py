@@ -8,11 +8,14 @@ import math
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from lapjax import jsonout
 from lapjax.bench import sample_efficiency as se
+
+ROOT = Path(__file__).parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -277,6 +280,48 @@ def test_each_method_runs_its_own_seeds_and_evaluation_interval(tmp_path, monkey
     assert seen[3:] == [(100, 500), (101, 500), (102, 500), (103, 500)], "sac rerun"
     run(4, every=5000)  # --smoke caps an own interval as it caps --eval-every
     assert seen[7:] == [(100, 1000), (101, 1000), (102, 1000), (103, 1000)]
+
+
+def _heldout_args(out):
+    """benchmarks/heldout.sh's ``lapjax bench sample-efficiency`` command, parsed."""
+    import argparse
+    import shlex
+
+    text = (ROOT / "benchmarks" / "heldout.sh").read_text().replace("\\\n", " ")
+    line = next(x for x in text.splitlines() if x.startswith("exec lapjax bench sample-efficiency"))
+    argv = shlex.split(line.replace('"$OUT"', str(out)))[4:]
+    p = argparse.ArgumentParser()
+    se.add_arguments(p)
+    return p.parse_args(argv)
+
+
+def test_the_heldout_script_reuses_the_committed_peer_results(monkeypatch, tmp_path):
+    """benchmarks/heldout.sh is one valid invocation of every held-out method, and each
+    peer result committed in docs/results/heldout records that method's current settings
+    and the script's protocol for it: a rerun of the script reuses it (and a peer whose
+    defaults changed fails here until its result is rerun)."""
+    from lapjax.bench import sb3_peer
+
+    monkeypatch.setattr(sb3_peer, "require", lambda method: None)  # the suite has no torch
+    args = _heldout_args(tmp_path)
+    methods, budgets, _ = se._parse(args)
+    assert {"efficient", "fast", "sb3-td3-her", "ppo-256"} <= set(methods)
+    assert args.seed_offset == 100 and args.lesion_seed == 1
+    committed = ROOT / "docs" / "results" / "heldout"
+    peers_found = 0
+    for m in methods:
+        f = committed / f"{m}.json"
+        if m not in se.PEER_METHODS or not f.exists():
+            continue
+        peers_found += 1
+        old = json.loads(f.read_text())
+        proto = se._protocol(args, m, budgets[m])
+        assert old["protocol"] == proto, m
+        assert old["settings"] == se.peer_settings(m, total_steps=budgets[m],
+                                                   eval_every=proto["eval_every"],
+                                                   smoke=False), m
+        assert sorted(map(int, old["curves"])) == list(range(100, 100 + proto["seeds"])), m
+    assert peers_found >= 5
 
 
 def test_a_reused_peer_with_other_settings_is_rerun(tmp_path, monkeypatch, capsys):
