@@ -9,7 +9,7 @@ and ``curves.csv`` as the README's table (several directories side by side if gi
 
 (``docs/results/heldout`` holds the committed results of ``bash benchmarks/heldout.sh``.)
 
-The table: per method, seeds, env steps / updates / run seconds to 90 % and 95 % (median
+The table: per method, seeds, env steps, updates and run seconds to 90 % and 95 % (median
 over seeds, censored seeds kept as "n.r."; how many reached; the seconds of a lapjax
 method are its vmapped seeds' together, a brax peer's one seed's), compile seconds, and the
 median success over seeds at 20k, 30k, 50k, 100k and 1M env steps (the evaluation nearest to
@@ -112,9 +112,14 @@ def _timed(row: dict) -> str:
     return "per seed" if row["method"] in PEER_METHODS else f"{row['seeds']} seeds together"
 
 
+def _med(row: dict, key: str):
+    """A reach statistic's median over seeds (None: not reached; absent in older files)."""
+    return row.get(key, {}).get("median")
+
+
 def table(rows: list[dict], curves: dict) -> str:
     head = ("| method | seeds | env steps to 90 %: median [95 % CI] (reached) | to 95 % "
-            "(reached) | updates to 95 % | run s to 95 % | compile s | "
+            "(reached) | updates to 90 % / 95 % | run s to 90 % / 95 % | compile s | "
             + " | ".join(f"success at {_k(x)}" for x in AT) + " | ÷ IK at the end |")
     out = [head, "|" + "---|" * (8 + len(AT))]
     for r in rows:
@@ -125,8 +130,8 @@ def table(rows: list[dict], curves: dict) -> str:
             f"| `{r['method']}` | {r['seeds']} (from {r['protocol'].get('seed_offset', 0)}) | "
             f"{_k(e90['median'])} [{_k(ci[0])}, {_k(ci[1])}] ({e90['reached']}/{e90['seeds']}) | "
             f"{_k(e95['median'])} ({e95['reached']}/{e95['seeds']}) | "
-            f"{_s(r['updates_to_95']['median'])} | {_s(r['wall_s_to_95']['median'])} "
-            f"({_timed(r)}) | "
+            f"{_s(_med(r, 'updates_to_90'))} / {_s(_med(r, 'updates_to_95'))} | "
+            f"{_s(_med(r, 'wall_s_to_90'))} / {_s(_med(r, 'wall_s_to_95'))} ({_timed(r)}) | "
             f"{r['compile_s']:.0f} | "
             + " | ".join("–" if v is None else f"{100 * v:.1f} %" for v in succ)
             + f" | {r['final_median_ratio_to_min']['median']:.2f} |")

@@ -28,6 +28,7 @@ def _write(d: Path, method: str, curves: dict, own_protocol: dict | None = None)
              "median": None, "median_ci": [None, None]}
     row = {"method": method, "seeds": len(curves), "compile_s": 1.0,
            "env_steps_to_90": reach, "env_steps_to_95": reach,
+           "updates_to_90": {"median": 5.0}, "wall_s_to_90": {"median": 2.0},
            "updates_to_95": {"median": None}, "wall_s_to_95": {"median": None},
            "final_median_ratio_to_min": {"median": 1.0}}
     if own_protocol:
@@ -67,6 +68,7 @@ def test_checkpoints_and_probability_of_improvement(tmp_path):
     assert "| `A` | 3 (from 100) |" in text and "90.0 %" in text and "75.0 %" in text
     assert "| `B` | 2 (from 7) |" in text, "a row's own protocol before the directory's"
     assert "(3 seeds together)" in text and "(2 seeds together)" in text  # not peers
+    assert "| 5 / n.r. | 2 / n.r. (3 seeds together) |" in text, "to 90 % / to 95 %"
     lines = text.splitlines()
     assert lines[-1].startswith("| paper, descriptor two") and "240k env steps" in lines[-1]
     assert {line.count("|") for line in lines} == {lines[0].count("|")}, "every row's cells"
