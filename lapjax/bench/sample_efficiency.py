@@ -230,7 +230,7 @@ def run_lapjax(method: str, settings: dict, *, seeds: int, eval_every: int, eval
 
     from lapjax.runs import driver
     from lapjax.train import program
-    from lapjax.train.evaluation import eval_keys, summarize_eval
+    from lapjax.train.evaluation import eval_keys, summarize_runs
 
     n_env = settings["num_envs"]
     s = run_settings(settings, seeds=seeds, eval_every=eval_every, eval_n=eval_n,
@@ -269,8 +269,7 @@ def run_lapjax(method: str, settings: dict, *, seeds: int, eval_every: int, eval
             out, runs, c * cfg.chunk_iters, n_env, counts)]
         env_steps = np.asarray(state.env_steps)
         updates = np.asarray(state.updates)
-        for r, run in enumerate(runs):
-            st = summarize_eval(jax.tree.map(lambda x: x[r], ev))
+        for r, (run, st) in enumerate(zip(runs, summarize_runs(ev, len(runs)))):
             curves[run["seed"]].append({"env_steps": int(env_steps[r]), "updates": int(updates[r]),
                                         "wall_s": wall, **st})
         if log:

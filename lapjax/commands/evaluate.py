@@ -36,10 +36,7 @@ def evaluate_run(run_dir, lesion_seed: int | None = None, n: int | None = None) 
     n = settings["eval_n"] if n is None else n
     ev = jax.device_get(prog.evaluate(program.policy_params(state, settings), hp, evaluation.eval_keys(seed, n),
                                       int(settings["episode_length"])))
-    per = []
-    for r, run in enumerate(runs):
-        s = evaluation.summarize_eval(jax.tree.map(lambda x: x[r], ev))
-        per.append({**run, **s})
+    per = [{**run, **s} for run, s in zip(runs, evaluation.summarize_runs(ev, len(runs)))]
     keys = [k for k in per[0] if k not in ("run", "grid", "seed") and isinstance(per[0][k], float)]
     mean = {k: float(sum(p[k] for p in per) / len(per)) for k in keys}
     return {"run_dir": str(run_dir), "lesion_seed": seed, "n": n, "mean": mean, "runs": per}

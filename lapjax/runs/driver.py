@@ -26,7 +26,7 @@ from lapjax.runs.devices import (
     to_host,
 )
 from lapjax.errors import InputError
-from lapjax.train.evaluation import EvalOut, eval_keys, summarize_eval
+from lapjax.train.evaluation import eval_keys, summarize_runs
 from lapjax.train.program import (
     ChunkOut,
     budget,
@@ -116,11 +116,6 @@ def check_finite(out: ChunkOut, runs: list[dict], start_iter: int, num_envs: int
         r = min(found, key=lambda k: (found[k]["iteration"], k))
         raise NonFiniteLoss(f"{divergence_text(runs[r], found[r])}; training stopped, the "
                             "last good checkpoint is kept")
-
-
-def _eval_stats(ev: EvalOut, n_runs: int) -> list[dict]:
-    """``summarize_eval`` of each run's evaluation."""
-    return [summarize_eval(jax.tree.map(lambda x: x[r], ev)) for r in range(n_runs)]
 
 
 def _eval_rows(stats: list[dict], runs, env_steps: int, final: bool) -> list[list]:
@@ -538,7 +533,7 @@ def _one_chunk(plan: _Plan, prog: _Tally, state, hp, c: int, fail_on_diverge: bo
         ev = to_host(plan.programs.evaluate(policy_params(state, plan.settings), hp,
                                             plan.eval_keys, int(plan.settings["episode_length"])),
                      plan.n_runs)
-        prog.last_stats = _eval_stats(ev, len(runs))
+        prog.last_stats = summarize_runs(ev, len(runs))
         stop_at = float(plan.settings.get("stop_at_success", 0.0))
         if not is_last and stop_at > 0 and reached_target(prog.last_stats, prog.diverged,
                                                           stop_at):

@@ -94,6 +94,11 @@ def eval_keys(lesion_seed: int, n: int) -> Array:
     return jax.random.split(jax.random.fold_in(jax.random.PRNGKey(lesion_seed), EVAL_SALT), n)
 
 
+def summarize_runs(out: EvalOut, n_runs: int) -> list[dict]:
+    """:func:`summarize_eval` of each run of a vmapped evaluation (leading axis: runs)."""
+    return [summarize_eval(jax.tree.map(lambda x: x[r], out)) for r in range(n_runs)]
+
+
 def summarize_eval(out: EvalOut) -> dict:
     """Host-side statistics of one run's EvalOut (NumPy arrays)."""
     import numpy as np
