@@ -6,13 +6,13 @@
 # it. A method whose result file in OUT records its current settings and this protocol
 # is reused, so an interrupted run loses at most the method it was running.
 #
-#   bash benchmarks/heldout.sh [OUT]        (default runs/heldout; sb3-td3-her needs
+#   bash benchmarks/heldout.sh [OUT]        (default runs/heldout; the sb3 methods need
 #                                            pip install -e '.[peers]')
 #   python benchmarks/heldout_table.py OUT --png docs/img/heldout_methods.png
 set -euo pipefail
 OUT=${1:-runs/heldout}
 exec lapjax bench sample-efficiency \
-    --methods efficient,fast,sac-utd-1,sac-utd-2,sac-utd-1-paper,sb3-td3-her,ppo-256,ppo-1024 \
+    --methods efficient,fast,sac-utd-1,sac-utd-2,sac-utd-1-paper,sb3-td3-her,sb3-td3-her-paper,ppo-256,ppo-256-paper,ppo-1024 \
     --seeds 10 --seed-offset 100 --lesion-seed 1 --eval-every 10000 \
     --budget-of efficient=100000 \
     --eval-every-of fast=200000 \
@@ -20,6 +20,8 @@ exec lapjax bench sample-efficiency \
     --seeds-of sac-utd-2=5 --budget-of sac-utd-2=50000 \
     --seeds-of sac-utd-1-paper=5 --budget-of sac-utd-1-paper=50000 \
     --seeds-of sb3-td3-her=5 --budget-of sb3-td3-her=30000 \
+    --seeds-of sb3-td3-her-paper=5 --budget-of sb3-td3-her-paper=30000 \
     --budget-of ppo-256=1000000 --eval-every-of ppo-256=100000 \
+    --budget-of ppo-256-paper=1000000 --eval-every-of ppo-256-paper=100000 \
     --budget-of ppo-1024=1000000 --eval-every-of ppo-1024=100000 \
     --no-plot --out "$OUT"

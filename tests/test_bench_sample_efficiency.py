@@ -391,8 +391,8 @@ def test_the_default_methods_leave_sb3_out_without_its_extra(monkeypatch, capsys
     monkeypatch.setitem(sys.modules, "stable_baselines3", None)
     args = _args(tmp_path)
     methods, _, note = se._parse(args)
-    assert methods == [m for m in se.ALL_METHODS if m != "sb3-td3-her"]
-    assert note == "sb3-td3-her left out: pip install 'lapjax[peers]'"
+    assert methods == [m for m in se.ALL_METHODS if not m.startswith("sb3-")]
+    assert note == "sb3-td3-her, sb3-td3-her-paper left out: pip install 'lapjax[peers]'"
     assert capsys.readouterr().err == "", "printed by run, once every flag is valid"
 
 
@@ -558,8 +558,15 @@ def test_peer_variants_train_brax_with_their_keywords_and_task(tmp_path, monkeyp
     # the plain peers record what they did before the variants existed (no cost, no trainer)
     rec = se.peer_settings("sac", total_steps=2000, eval_every=1000, smoke=False)
     assert "action_cost" not in rec and "trainer" not in rec and rec["reward"] == "paper"
+    # ppo-256-paper: ppo-256's keywords, the paper reward without action cost
+    _, hp256, task256 = se.peer_config("ppo-256", smoke=False)
+    _, hp_p, task_p = se.peer_config("ppo-256-paper", smoke=False)
+    assert hp_p == hp256 and task256["reward"] == "log"
+    assert (task_p["reward"], task_p["action_cost"]) == ("paper", 0.0)
+    rec = se.peer_settings("ppo-256-paper", total_steps=2000, eval_every=1000, smoke=False)
+    assert rec["reward"] == "paper" and "action_cost" not in rec and rec["num_envs"] == 256
     # ppo-1024: brax's PPO needs batch_size * num_minibatches divisible by num_envs
-    for m, n in (("ppo-256", 256), ("ppo-1024", 1024)):
+    for m, n in (("ppo-256", 256), ("ppo-1024", 1024), ("ppo-256-paper", 256)):
         _, hp, _ = se.peer_config(m, smoke=False)
         assert hp["num_envs"] == n and hp["batch_size"] * hp["num_minibatches"] % n == 0
 
@@ -592,6 +599,42 @@ def test_peer_set_changes_one_peer_and_its_recorded_settings(tmp_path, monkeypat
     rec = json.loads((tmp_path / "sac-utd-1.json").read_text())["settings"]
     assert (rec["learning_rate"], rec["batch_size"], rec["reward"]) == (3e-4, 64, "paper")
     assert se.run(p.parse_args(tuned)) == 0 and len(seen) == 2, "same settings: reused"
+
+
+def test_the_sb3_paper_variant_trains_and_records_the_paper_reward(tmp_path, monkeypatch):
+    """sb3-td3-her-paper is sb3-td3-her's settings with the paper reward and no action
+    cost: what reaches train_sb3 and what sb3-td3-her-paper.json records; --peer-set of
+    one SB3 method leaves the other's settings alone."""
+    from lapjax.bench import sb3_peer
+
+    seen = {}
+
+    def fake(*, seed, hparams, **kw):
+        seen.setdefault(seed, []).append(sb3_peer.settings_of(hparams))
+        return {"curve": [{**POINT, "elapsed_s": 1.0}], "params_count": 1, "compile_s": 0.0}
+
+    monkeypatch.setattr(sb3_peer, "train_sb3", fake)
+    monkeypatch.setattr(sb3_peer, "require", lambda method: None)
+    import argparse
+
+    p = argparse.ArgumentParser()
+    se.add_arguments(p)
+    argv = ["--out", str(tmp_path), "--no-plot", "--seeds", "1", "--seed-offset", "7",
+            "--budget", "2000", "--eval-every", "1000", "--eval-n", "16",
+            "--methods", "sb3-td3-her,sb3-td3-her-paper",
+            "--peer-set", "sb3-td3-her:learning_rate=1e-3"]
+    assert se.run(p.parse_args(argv)) == 0
+    best, paper = seen[7]
+    assert (best["reward"], best["action_cost"], best["learning_rate"]) == ("log", 0.05, 1e-3)
+    assert (paper["reward"], paper["action_cost"]) == ("paper", 0.0)
+    assert paper["learning_rate"] == sb3_peer.SB3_DEFAULTS["learning_rate"]
+    assert {k: v for k, v in paper.items() if k not in ("reward", "action_cost")} == {
+        k: v for k, v in sb3_peer.SB3_DEFAULTS.items() if k not in ("reward", "action_cost")}
+    rec = json.loads((tmp_path / "sb3-td3-her-paper.json").read_text())
+    assert rec["method"] == "sb3-td3-her-paper"
+    assert (rec["settings"]["reward"], rec["settings"]["action_cost"]) == ("paper", 0.0)
+    rows = {r["method"]: r for r in json.loads((tmp_path / "results.json").read_text())["methods"]}
+    assert set(rows) == {"sb3-td3-her", "sb3-td3-her-paper"}
 
 
 def test_peer_set_reaches_the_sb3_method_and_its_recorded_settings(tmp_path, monkeypatch):

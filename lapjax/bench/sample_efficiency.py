@@ -40,13 +40,13 @@ Methods (``--methods``, comma-separated; default all):
   reset (:mod:`lapjax.bench.peers`), evaluated by lapjax's evaluation, at
   :mod:`lapjax.bench.peers`' defaults and the paper reward; their variants
   (:data:`PEER_VARIANTS`) ``sac-utd-1`` / ``sac-utd-2`` (update-to-data 1 / 2, as
-  ``efficient``'s rows), ``sac-utd-1-paper`` (ratio 1, the paper reward) and ``ppo-1024``
-  (1,024 envs), each with the task's best reward (``log`` + action cost 0.05) unless
+  ``efficient``'s rows), ``sac-utd-1-paper`` (ratio 1, the paper reward), ``ppo-256`` /
+  ``ppo-1024`` (256 / 1,024 envs) and ``ppo-256-paper``, each with the task's best reward (``log`` + action cost 0.05) unless
   named ``-paper``; ``--peer-set METHOD:KEY=VALUE`` changes a brax keyword or the task
   (``reward``, ``action_cost``) of one peer for a tuning run, recorded in its settings;
 * ``sb3-td3-her`` -- Stable-Baselines3's TD3 with its ``HerReplayBuffer`` on the goal env
   (:mod:`lapjax.bench.sb3_peer`; the ``peers`` extra, refused with the install hint
-  without it);
+  without it), and ``sb3-td3-her-paper`` with the paper reward (:data:`SB3_VARIANTS`);
 * the paper's reported values are a reference row, read off its text and Figs. 14-17.
 
 The protocol (``--seeds``, ``--seed-offset``, ``--eval-every``, ``--eval-n``,
@@ -123,8 +123,14 @@ PEER_VARIANTS: dict[str, tuple[str, dict, dict]] = {
     "ppo-1024": ("ppo", {"num_envs": 1024, "batch_size": 256, "num_minibatches": 4,
                          "unroll_length": 20, "learning_rate": 1e-3}, BEST_TASK),
 }
+# ppo-256-paper: ppo-256's tuned keywords with the paper reward (its row beside ppo-256)
+PEER_VARIANTS["ppo-256-paper"] = ("ppo", PEER_VARIANTS["ppo-256"][1], PEER_TASK)
 TASK_KEYS = ("reward", "action_cost")  # --peer-set keys that change the task, not brax
-PEER_METHODS = [*PEER_VARIANTS, "sb3-td3-her"]
+#: Stable-Baselines3 methods: name -> their settings over lapjax.bench.sb3_peer's defaults
+#: (the task's best reward); sb3-td3-her-paper learns the paper reward, no action cost
+SB3_VARIANTS: dict[str, dict] = {"sb3-td3-her": {},
+                                 "sb3-td3-her-paper": {"reward": "paper", "action_cost": 0.0}}
+PEER_METHODS = [*PEER_VARIANTS, *SB3_VARIANTS]
 ALL_METHODS = LAPJAX_METHODS + PEER_METHODS
 
 #: The paper's reported values (Yu et al. 2019, Sect. 5 and Figs. 14-17), read off its
@@ -150,7 +156,7 @@ SMOKE = {"hidden": (32, 32), "batch_size": 32, "warmup_steps": 256, "eval_n": 16
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--methods", default=None,
                    help=f"comma-separated subset of {','.join(ALL_METHODS)} (default: all; "
-                        "sb3-td3-her where the peers extra is installed)")
+                        "the sb3 methods where the peers extra is installed)")
     p.add_argument("--seeds", type=int, default=5, help="seeds per method (default 5)")
     p.add_argument("--eval-every", type=int, default=10_000, help="env steps between evaluations")
     p.add_argument("--eval-n", type=int, default=1000, help="evaluation lesions (default 1000)")
@@ -293,7 +299,7 @@ def _jsonable(s: dict) -> dict:
 PEER_SMOKE = {"sac": {"hidden": (32, 32), "num_envs": 4, "batch_size": 32},
               "ppo": {"hidden": (32, 32), "num_envs": 16, "unroll_length": 8,
                       "batch_size": 8, "num_minibatches": 2},
-              "sb3-td3-her": {"net_arch": [32, 32], "batch_size": 32, "learning_starts": 700}}
+              "sb3": {"net_arch": [32, 32], "batch_size": 32, "learning_starts": 700}}
 
 
 def peer_config(method: str, *, smoke: bool, overrides: dict | None = None
@@ -310,9 +316,11 @@ def peer_config(method: str, *, smoke: bool, overrides: dict | None = None
     return trainer, hp, task
 
 
-def _sb3_hparams(smoke: bool, overrides: dict | None) -> dict:
-    """The SB3 method's settings over its defaults: the smoke sizes, then ``--peer-set``."""
-    return {**(PEER_SMOKE["sb3-td3-her"] if smoke else {}), **(overrides or {})}
+def _sb3_hparams(method: str, smoke: bool, overrides: dict | None) -> dict:
+    """An SB3 method's settings over the defaults: its variant's, the smoke sizes, then
+    ``--peer-set``."""
+    return {**SB3_VARIANTS[method], **(PEER_SMOKE["sb3"] if smoke else {}),
+            **(overrides or {})}
 
 
 def peer_settings(method: str, *, total_steps: int, eval_every: int, smoke: bool,
@@ -323,9 +331,9 @@ def peer_settings(method: str, *, total_steps: int, eval_every: int, smoke: bool
     they are equal."""
     from lapjax.bench import peers, sb3_peer
 
-    if method == "sb3-td3-her":
+    if method in SB3_VARIANTS:
         return json.loads(json.dumps({"total_steps": total_steps, **sb3_peer.settings_of(
-            _sb3_hparams(smoke, overrides))}))
+            _sb3_hparams(method, smoke, overrides))}))
     trainer, hp, task = peer_config(method, smoke=smoke, overrides=overrides)
     hp, hidden = peers._peer_hparams(trainer, hp, None, total_steps)
     brax_kw = {k: (list(v) if isinstance(v, tuple) else v) for k, v in hp.items()}
@@ -350,13 +358,13 @@ def run_peer(method: str, *, seeds: int, eval_every: int, eval_n: int, lesion_se
     from lapjax.bench import peers, sb3_peer
 
     curves, params, compile_s = {}, None, []
-    if method != "sb3-td3-her":
+    if method not in SB3_VARIANTS:
         trainer, hp, task = peer_config(method, smoke=smoke, overrides=overrides)
     for seed in range(seed_offset, seed_offset + seeds):
-        if method == "sb3-td3-her":
+        if method in SB3_VARIANTS:
             res = sb3_peer.train_sb3(seed=seed, total_steps=total_steps, eval_every=eval_every,
                                      lesion_seed=lesion_seed, eval_n=eval_n,
-                                     hparams=_sb3_hparams(smoke, overrides))
+                                     hparams=_sb3_hparams(method, smoke, overrides))
         else:
             res = peers.train_peer(trainer, seed=seed, total_steps=total_steps,
                                    eval_every=eval_every, lesion_seed=lesion_seed,
@@ -559,18 +567,19 @@ def _parse(args) -> tuple[list[str], dict, str | None]:
         from lapjax.bench import sb3_peer
 
         have_sb3 = sb3_peer.available()
-        args.methods = ",".join(m for m in ALL_METHODS if m != "sb3-td3-her" or have_sb3)
+        args.methods = ",".join(m for m in ALL_METHODS if m not in SB3_VARIANTS or have_sb3)
         if not have_sb3:
-            note = f"sb3-td3-her left out: {sb3_peer.INSTALL_HINT}"
+            note = f"{', '.join(SB3_VARIANTS)} left out: {sb3_peer.INSTALL_HINT}"
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     bad = [m for m in methods if m not in ALL_METHODS]
     if bad or not methods:
         raise InputError(f"--methods: got {args.methods!r}, allowed a comma-separated subset of "
                          f"{', '.join(ALL_METHODS)}")
-    if "sb3-td3-her" in methods:
+    wants_sb3 = [m for m in methods if m in SB3_VARIANTS]
+    if wants_sb3:
         from lapjax.bench import sb3_peer
 
-        sb3_peer.require("sb3-td3-her")
+        sb3_peer.require(wants_sb3[0])
     for name in ("seeds", "eval_every", "eval_n", "budget"):
         v = getattr(args, name)
         if v < 1:
@@ -587,11 +596,11 @@ def _parse(args) -> tuple[list[str], dict, str | None]:
             raise InputError(f"--peer-set: got {item!r}, allowed METHOD:KEY=VALUE with METHOD "
                              f"in {', '.join(PEER_METHODS)}")
         k = k.strip()
-        if m == "sb3-td3-her":
+        if m in SB3_VARIANTS:
             from lapjax.bench import sb3_peer
 
             if k not in sb3_peer.SB3_DEFAULTS or k == "algo":
-                raise InputError(f"--peer-set: got {item!r}, allowed keys of sb3-td3-her: "
+                raise InputError(f"--peer-set: got {item!r}, allowed keys of {m}: "
                                  f"{', '.join(k for k in sb3_peer.SB3_DEFAULTS if k != 'algo')}")
             args.peer_overrides.setdefault(m, {})[k] = presets.parse_value(v)
             continue
