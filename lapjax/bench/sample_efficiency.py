@@ -94,6 +94,8 @@ ABLATIONS = {
     "efficient-no-her": {"replay": "ring", "her_ratio": 0.0, "n_step": 1},
     "efficient-no-layernorm": {"layer_norm": False},
     "efficient-utd-1/16": {"updates_per_iter": 1},
+    # fast's discount (docs/results/cheap_learning.md §12)
+    "efficient-gamma-0.95": {"gamma": 0.95},
 }
 LAPJAX_METHODS = ["efficient", *ABLATIONS, "fast", "paper-d2", "paper-d1"]
 #: the task the brax peers learn by default (train_peer's defaults): lapjax's descriptor,
