@@ -50,9 +50,10 @@ def test_every_method_has_a_valid_setting():
             got = se.run_settings(se.method_settings(m, budget=0, smoke=False), **kw)
             changed = {k for k in set(got) | set(base) if got.get(k) != base.get(k)}
             assert changed == set(se.ABLATIONS[m]), (m, changed)
-    # every peer has smoke sizes: brax variants through their trainer's
-    assert {se.PEER_VARIANTS[m][0] if m in se.PEER_VARIANTS else m
+    # every peer has smoke sizes: brax variants through their trainer's, SB3's shared
+    assert {se.PEER_VARIANTS[m][0] if m in se.PEER_VARIANTS else "sb3"
             for m in se.PEER_METHODS} == set(se.PEER_SMOKE)
+    assert set(se.SB3_VARIANTS) == set(se.PEER_METHODS) - set(se.PEER_VARIANTS)
 
 
 def test_smoke_json_has_every_method(smoke):
