@@ -161,13 +161,16 @@ def plot(curves: dict, png: Path) -> None:
     import numpy as np
 
     fig, ax = plt.subplots(figsize=(8, 5))
-    for method, cur in curves.items():
+    colors = plt.get_cmap("tab20").colors  # 20 distinct colours: no method shares one
+    for i, (method, cur) in enumerate(curves.items()):
         pts = list(cur.values())
         n = min(len(p) for p in pts)
         x = np.array([p[0] for p in pts[0][:n]])
         y = np.array([[q[1] for q in p[:n]] for p in pts])
         keep = x > 0
         line, = ax.plot(x[keep], np.median(y, 0)[keep], marker="o", ms=3,
+                        color=colors[(2 * i) % 20 + (2 * i) // 20 % 2],
+                        ls="--" if method.endswith("-paper") else "-",
                         label=f"{method} ({len(pts)} seeds)")
         ax.fill_between(x[keep], y.min(0)[keep], y.max(0)[keep], color=line.get_color(),
                         alpha=0.15)

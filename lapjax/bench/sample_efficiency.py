@@ -28,7 +28,8 @@ Methods (``--methods``, comma-separated; default all):
   + LayerNorm critics at an update-to-data ratio of 2, the ``"log"`` reward with a 0.05
   action cost); its ablations ``efficient-1-step`` (one-step returns),
   ``efficient-no-action-cost``, ``efficient-paper-reward``, ``efficient-no-layernorm``,
-  ``efficient-utd-1/16`` (update-to-data 1/16) each change one thing; ``efficient-no-her``
+  ``efficient-utd-1/16`` (update-to-data 1/16), ``efficient-gamma-0.95`` (``fast``'s
+  discount) each change one thing; ``efficient-no-her``
   (uniform ring replay: no relabeling and, without episode order, one-step returns);
   ``efficient-1-step-utd-1`` / ``efficient-1-step-utd-4`` are the one-step preset at
   ratio 1 / 4;
