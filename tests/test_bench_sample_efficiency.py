@@ -322,7 +322,7 @@ def test_the_heldout_script_reuses_the_committed_peer_results(monkeypatch, tmp_p
                                                    eval_every=proto["eval_every"],
                                                    smoke=False), m
         assert sorted(map(int, old["curves"])) == list(range(100, 100 + proto["seeds"])), m
-    assert peers_found >= 5
+    assert peers_found == len([m for m in methods if m in se.PEER_METHODS]), "every peer committed"
 
 
 def test_a_reused_peer_with_other_settings_is_rerun(tmp_path, monkeypatch, capsys):
