@@ -161,7 +161,8 @@ def plot(curves: dict, png: Path) -> None:
     import numpy as np
 
     fig, ax = plt.subplots(figsize=(8, 5))
-    colors = plt.get_cmap("tab20").colors  # 20 distinct colours: no method shares one
+    pairs = plt.get_cmap("tab20").colors  # 10 hues, each dark then light
+    colors = pairs[0::2] + pairs[1::2]  # the dark ones first: 20 methods, no two alike
     for i, (method, cur) in enumerate(curves.items()):
         pts = list(cur.values())
         n = min(len(p) for p in pts)
@@ -169,7 +170,7 @@ def plot(curves: dict, png: Path) -> None:
         y = np.array([[q[1] for q in p[:n]] for p in pts])
         keep = x > 0
         line, = ax.plot(x[keep], np.median(y, 0)[keep], marker="o", ms=3,
-                        color=colors[(2 * i) % 20 + (2 * i) // 20 % 2],
+                        color=colors[i % len(colors)],
                         ls="--" if method.endswith("-paper") else "-",
                         label=f"{method} ({len(pts)} seeds)")
         ax.fill_between(x[keep], y.min(0)[keep], y.max(0)[keep], color=line.get_color(),

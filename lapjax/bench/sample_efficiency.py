@@ -367,7 +367,8 @@ def run_peer(method: str, *, seeds: int, eval_every: int, eval_n: int, lesion_se
         if method in SB3_VARIANTS:
             res = sb3_peer.train_sb3(seed=seed, total_steps=total_steps, eval_every=eval_every,
                                      lesion_seed=lesion_seed, eval_n=eval_n,
-                                     hparams=_sb3_hparams(method, smoke, overrides))
+                                     hparams=_sb3_hparams(method, smoke, overrides),
+                                     method=method)
         else:
             res = peers.train_peer(trainer, seed=seed, total_steps=total_steps,
                                    eval_every=eval_every, lesion_seed=lesion_seed,

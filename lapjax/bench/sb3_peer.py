@@ -232,12 +232,12 @@ def evaluate_sb3(model, base, params, lesion_keys, episode_length: int = 600):
 
 
 def train_sb3(*, seed: int, total_steps: int, eval_every: int, lesion_seed: int, eval_n: int,
-              hparams: dict | None = None,
+              hparams: dict | None = None, method: str = "sb3-td3-her",
               progress: Callable[[dict], None] | None = None) -> dict:
     """Train SB3's TD3 + HER for ``total_steps`` env steps, evaluating every
     ``eval_every``; the result has :func:`lapjax.bench.peers.train_peer`'s keys
     (``curve`` rows with ``env_steps``, ``updates``, ``elapsed_s`` and the evaluation)."""
-    require("sb3-td3-her")
+    require(method)
     import numpy as np
     import torch
     from stable_baselines3 import TD3, HerReplayBuffer
@@ -305,7 +305,7 @@ def train_sb3(*, seed: int, total_steps: int, eval_every: int, lesion_seed: int,
         torch.set_num_threads(threads)
     wall = time.time() - t0
     n_params = sum(int(p.numel()) for p in model.policy.parameters())
-    return {"method": "sb3-td3-her", "curve": curve, "params_count": n_params,
+    return {"method": method, "curve": curve, "params_count": n_params,
             "params_count_total": n_params, "hparams": s, "wall_s": wall,
             "compile_s": 0.0, "eval_s": timing["eval_s"],
             "train_s": wall - timing["eval_s"], "brax_walltime_s": math.nan}
