@@ -146,7 +146,8 @@ class _DeferredStop:
 
     After a SIGTERM the chunk in flight gets a grace period (``LAPJAX_TERM_GRACE_S``,
     default 60 s): if its checkpoint is not written by then, the process says which
-    checkpoint it keeps and how many env steps per run are lost, and exits 143.  Python
+    checkpoint it keeps and how many env steps per run are lost, and exits 143 (a grace of
+    0 s: at once, whether the signal comes during a chunk or between two).  Python
     runs signal handlers only between bytecodes, not while the main thread waits for a
     compiled chunk, so the signals are also written to a wakeup socket
     (``signal.set_wakeup_fd``) that a watcher thread reads as they arrive; the watcher
@@ -181,6 +182,8 @@ class _DeferredStop:
         if self.flag["stop"]:  # the watcher aborts on a second signal; here too, in case
             self._abort(signum)
         name = signal.Signals(signum).name
+        if name == "SIGTERM" and self._grace() <= 0:  # no grace: at once, in whichever of
+            self._give_up(0.0)  # this handler and the watcher sees the signal first
         self.flag["stop"], self.flag["signal"] = True, name
         what = "Ctrl-C" if name == "SIGINT" else name
         print(f"\nlapjax: {what}: stopping after the current chunk and its checkpoint "
@@ -206,14 +209,18 @@ class _DeferredStop:
                 if seen > 1:
                     self._abort(signum)
                 if signum == signal.SIGTERM and timer is None:
-                    import os
-
-                    grace = float(os.environ.get(TERM_GRACE_ENV, TERM_GRACE_S))
+                    grace = self._grace()
                     timer = threading.Timer(grace, self._give_up, args=(grace,))
                     timer.daemon = True
                     timer.start()
         if timer is not None:
             timer.cancel()
+
+    @staticmethod
+    def _grace() -> float:
+        import os
+
+        return float(os.environ.get(TERM_GRACE_ENV, TERM_GRACE_S))
 
     def _lost(self) -> str:
         saved = self.flag["saved_env_steps"]
