@@ -166,10 +166,12 @@ def test_summary_censors_unreached_seeds():
 def test_one_step_ablation_equals_a_setting_recorded_before_n_step_existed():
     """``n_step`` at its default is left out of a run's settings (settings.canonical), so
     a result file written before the key existed is still recognised as that setting;
-    the preset's own 3-step setting differs from it in exactly that key."""
+    the 3-step setting it was measured beside (the preset of then, ``efficient-gamma-0.98``)
+    differs from it in exactly that key."""
     kw = dict(seeds=5, eval_every=10_000, eval_n=1000, lesion_seed=0)
     one = se.run_settings(se.method_settings("efficient-1-step", budget=0, smoke=False), **kw)
-    three = se.run_settings(se.method_settings("efficient", budget=0, smoke=False), **kw)
+    three = se.run_settings(se.method_settings("efficient-gamma-0.98", budget=0, smoke=False),
+                            **kw)
     assert "n_step" not in one
     assert three["n_step"] == 3
     assert {k: v for k, v in three.items() if k != "n_step"} == one

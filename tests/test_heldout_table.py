@@ -74,3 +74,48 @@ def test_checkpoints_and_probability_of_improvement(tmp_path):
     assert {line.count("|") for line in lines} == {lines[0].count("|")}, "every row's cells"
     assert ht._timed({"method": "ppo-256", "seeds": 10}) == "per seed"
     assert "5.5" not in ht.improvement_table(imp) and "0.92" in ht.improvement_table(imp)
+
+
+def _merge_mod():
+    spec = importlib.util.spec_from_file_location("heldout_merge",
+                                                  ROOT / "benchmarks" / "heldout_merge.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_merge_renames_replaces_and_orders(tmp_path):
+    """``benchmarks/heldout_merge.py``: DEST's renamed method keeps its rows under the new
+    name, SRC's method of a shared name replaces DEST's, every file in the given order,
+    the episodes gzipped as DEST had them; another protocol is refused."""
+    import gzip
+
+    ht, hm = _mod(), _merge_mod()
+    dest, src = tmp_path / "dest", tmp_path / "src"
+    _write(dest, "old", {100: [(10_000, 0.5)], 101: [(10_000, 0.6)]})
+    _write(src, "new", {100: [(5_000, 0.7)], 101: [(5_000, 0.9)]})
+    rd = json.loads((dest / "results.json").read_text())  # a second DEST method, replaced
+    rd["methods"].append({**rd["methods"][0], "method": "new", "seeds": 7})
+    (dest / "results.json").write_text(json.dumps(rd))
+    with open(dest / "curves.csv", "a", newline="") as fh:
+        csv.writer(fh).writerow(["new", 100, 10_000, 0.1])
+    with gzip.open(dest / "episodes.csv.gz", "wt") as fh:
+        fh.write("method,seed,episode\nold,100,1\nnew,100,1\n")
+    (src / "episodes.csv").write_text("method,seed,episode\nnew,100,1\nnew,100,2\n")
+    names = hm.merge(dest, src, {"old": "renamed"}, {}, ["renamed", "new"])
+    assert names == ["renamed", "new"]
+    rows, curves = ht.load([dest])
+    assert [r["method"] for r in rows] == ["renamed", "new"] and rows[1]["seeds"] == 2
+    assert ht.per_seed_at(curves["renamed"], 10_000) == [0.5, 0.6]
+    assert ht.per_seed_at(curves["new"], 5_000) == [0.7, 0.9]
+    assert ht.per_seed_at(curves["new"], 10_000) is None, "DEST's rows of 'new' replaced"
+    with gzip.open(dest / "episodes.csv.gz", "rt") as fh:
+        assert fh.read().splitlines() == ["method,seed,episode", "renamed,100,1",
+                                          "new,100,1", "new,100,2"]
+    other = tmp_path / "other"
+    _write(other, "x", {100: [(10_000, 0.5)]})
+    rx = json.loads((other / "results.json").read_text())
+    rx["protocol"]["seed_offset"] = 0
+    (other / "results.json").write_text(json.dumps(rx))
+    with pytest.raises(SystemExit, match="protocol seed_offset"):
+        hm.merge(dest, other, {}, {}, None)

@@ -26,13 +26,14 @@ Methods (``--methods``, comma-separated; default all):
 
 * ``efficient`` -- the ``efficient`` preset (TD3 + hindsight relabeling + 3-step returns
   + LayerNorm critics at an update-to-data ratio of 2, the ``"log"`` reward with a 0.05
-  action cost); its ablations ``efficient-1-step`` (one-step returns),
-  ``efficient-no-action-cost``, ``efficient-paper-reward``, ``efficient-no-layernorm``,
-  ``efficient-utd-1/16`` (update-to-data 1/16), ``efficient-gamma-0.95`` (``fast``'s
-  discount) each change one thing; ``efficient-no-her``
-  (uniform ring replay: no relabeling and, without episode order, one-step returns);
-  ``efficient-1-step-utd-1`` / ``efficient-1-step-utd-4`` are the one-step preset at
-  ratio 1 / 4;
+  action cost, γ 0.9, 50k env steps); its ablations ``efficient-no-action-cost``,
+  ``efficient-paper-reward``, ``efficient-no-layernorm``, ``efficient-utd-1/16``
+  (update-to-data 1/16), ``efficient-gamma-0.95`` (``fast``'s discount) each change one
+  thing; ``efficient-no-her`` (uniform ring replay: no relabeling and, without episode
+  order, one-step returns); ``efficient-gamma-0.98`` is the preset until 2026-12-22 (γ 0.98,
+  100k env steps), and ``efficient-1-step`` (one-step returns),
+  ``efficient-1-step-utd-1`` / ``efficient-1-step-utd-4`` (that at ratio 1 / 4) are
+  ablations of it;
 * ``fast`` -- the ``fast`` preset (its own 2.4M budget unless ``--budget-of``);
 * ``paper-d2`` / ``paper-d1`` -- the paper's DDPG (docs/MODEL.md §7) with descriptor two
   (``paper20``) / one (``joints``), for ``--budget`` env steps per seed (the paper's
@@ -83,12 +84,18 @@ from lapjax.train import presets
 from lapjax.train import settings as settings_table
 from lapjax.errors import InputError
 
-# one change each against the efficient preset (two for the ratio rows)
+# each against the efficient preset: one change (the ring replay: two); the rows of the
+# 2026-12-16 development table are one change (the ratio rows: two) against the preset of
+# then, efficient-gamma-0.98
+#: the preset as the development table (2026-12-16) and the first held-out table
+#: (2026-12-18) measured it: γ 0.98 and 100k env steps; the ablations of that table keep both
+EFFICIENT_GAMMA_098 = {"gamma": 0.98, "total_steps": 100_000}
 ABLATIONS = {
-    "efficient-1-step": {"n_step": 1},
+    "efficient-gamma-0.98": dict(EFFICIENT_GAMMA_098),
+    "efficient-1-step": {**EFFICIENT_GAMMA_098, "n_step": 1},
     # the update-to-data ratio, measured with one-step returns (the preset before n-step)
-    "efficient-1-step-utd-1": {"n_step": 1, "updates_per_iter": 16},
-    "efficient-1-step-utd-4": {"n_step": 1, "updates_per_iter": 64},
+    "efficient-1-step-utd-1": {**EFFICIENT_GAMMA_098, "n_step": 1, "updates_per_iter": 16},
+    "efficient-1-step-utd-4": {**EFFICIENT_GAMMA_098, "n_step": 1, "updates_per_iter": 64},
     "efficient-no-action-cost": {"env.action_cost": 0.0},
     "efficient-paper-reward": {"reward": "paper"},
     # the ring buffer keeps no episode order, so no n-step returns either (two changes)

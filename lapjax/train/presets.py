@@ -11,11 +11,11 @@ Three presets (:data:`PRESETS`):
   taken as its upper bound, 1.2M env steps per seed (episodes end early on success);
 * ``fast``: TD3, 128x128, 64 envs with one update per vector step (update-to-data 1/64),
   Gaussian noise, γ 0.95, the ``fine`` descriptor, 2.4M env steps; the wall-time preset;
-* ``efficient``: ``fast``'s TD3 at 16 envs and γ 0.98 with hindsight relabeling
+* ``efficient``: ``fast``'s TD3 at 16 envs and γ 0.9 with hindsight relabeling
   (``replay = "her"``, ``her_ratio`` 0.8, :mod:`lapjax.agents.her`), 3-step returns (``n_step`` 3), LayerNorm
   critics, update-to-data ratio 2 (32 updates per vector step of 16 envs), 128x128, the
   Polyak-averaged actor evaluated (``eval_actor = "target"``), the ``"log"`` reward
-  (:mod:`lapjax.env.rewards`) with an action cost (``env.action_cost`` 0.05), 100k env steps
+  (:mod:`lapjax.env.rewards`) with an action cost (``env.action_cost`` 0.05), 50k env steps
   (2,000 of warm-up); the sample-efficiency preset (``lapjax bench sample-efficiency``).
 
 What each was measured at, what was tried before it and with which command:
@@ -68,7 +68,7 @@ FAST: dict = {
 EFFICIENT: dict = {
     **FAST,
     "num_envs": 16,
-    "gamma": 0.98,
+    "gamma": 0.9,  # 0.98 until 2026-12-22 (docs/results/cheap_learning.md §13)
     "reward": "log",  # the paper reward on a log-distance scale (lapjax.env.rewards)
     "env.action_cost": 0.05,  # - 0.05 * mean(a^2) per step: damps the +a/-a chatter at the goal
     "replay": "her",
@@ -80,7 +80,7 @@ EFFICIENT: dict = {
     "n_step": 3,  # 3-step returns over the stored episode, for the relabeled goal too
     "warmup_steps": 2_000,
     "buffer_size": 100_000,
-    "total_steps": 100_000,
+    "total_steps": 50_000,
     "chunk_steps": 10_000,
     "eval_every": 10_000,
 }
