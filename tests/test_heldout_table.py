@@ -12,9 +12,9 @@ import pytest
 ROOT = Path(__file__).parents[1]
 
 
-def _mod():
-    spec = importlib.util.spec_from_file_location("heldout_table",
-                                                  ROOT / "benchmarks" / "heldout_table.py")
+def _mod(name: str = "heldout_table"):
+    """A script of ``benchmarks/`` imported as a module."""
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -76,21 +76,13 @@ def test_checkpoints_and_probability_of_improvement(tmp_path):
     assert "5.5" not in ht.improvement_table(imp) and "0.92" in ht.improvement_table(imp)
 
 
-def _merge_mod():
-    spec = importlib.util.spec_from_file_location("heldout_merge",
-                                                  ROOT / "benchmarks" / "heldout_merge.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def test_merge_renames_replaces_and_orders(tmp_path):
     """``benchmarks/heldout_merge.py``: DEST's renamed method keeps its rows under the new
     name, SRC's method of a shared name replaces DEST's, every file in the given order,
     the episodes gzipped as DEST had them; another protocol is refused."""
     import gzip
 
-    ht, hm = _mod(), _merge_mod()
+    ht, hm = _mod(), _mod("heldout_merge")
     dest, src = tmp_path / "dest", tmp_path / "src"
     _write(dest, "old", {100: [(10_000, 0.5)], 101: [(10_000, 0.6)]})
     _write(src, "new", {100: [(5_000, 0.7)], 101: [(5_000, 0.9)]})
