@@ -85,10 +85,11 @@ def test_a_numeric_key_goes_where_the_table_says(name):
     hp = program.build_hparams(_BASE, build_env(_BASE), runs)
     leaf = getattr(hp.update if key.dest == "update" else hp, name)
     assert float(leaf[0]) == pytest.approx(v)
-    # a run without the key in its grid point takes the setting's value
+    # a run without the key in its grid point takes the setting's value (an optional key
+    # the setting leaves out: the table's default)
     hp0 = program.build_hparams(_BASE, build_env(_BASE), program.run_table(_BASE, [{}]))
     leaf0 = getattr(hp0.update if key.dest == "update" else hp0, name)
-    assert float(leaf0[0]) == pytest.approx(float(_BASE[name]))
+    assert float(leaf0[0]) == pytest.approx(float(settings.value(_BASE, name)))
 
 
 @pytest.mark.parametrize("key", [k for k in settings.KEYS if k.type == "int"], ids=lambda k: k.name)

@@ -22,8 +22,10 @@ def _hp(env, B, lrs=None, taus=None):
         gamma=f(0.95), critic_l1=f(0.0), critic_l2=f(0.0), actor_l2=f(0.0), target_noise=f(0.2),
         target_noise_clip=f(0.5), smooth_temporal=f(0.0), smooth_spatial=f(0.0), smooth_sigma=f(0.05))
     envp = jax.tree.map(lambda x: jnp.broadcast_to(x, (B,)), env.params)
-    return HParams(upd, f(1.0), f(0.1), f(10.0), f(0.2), f(1.0), f(1.0), f(0.15),
-                   f(CFG.total_iters), envp, f(0.0))
+    return HParams(update=upd, eps_start=f(1.0), eps_end=f(0.1), eps_decay_episodes=f(10.0),
+                   noise_std=f(0.2), lr_final=f(1.0), noise_final=f(1.0),
+                   gamma_gap_final=f(1.0), ou_theta=f(0.15), horizon=f(CFG.total_iters),
+                   env=envp, her_ratio=f(0.0))
 
 
 # One toy configuration for every toy test: one trace/compile of init, chunk and evaluate
@@ -93,6 +95,45 @@ def test_lr_schedule_reaches_its_final_fraction(toy):
     lr_a = np.asarray(ts.agent.actor_opt.hyperparams["learning_rate"])
     np.testing.assert_allclose(lr_c, [1e-3, 1e-4], rtol=1e-5)
     np.testing.assert_allclose(lr_a, [1e-3, 1e-4], rtol=1e-5)
+
+
+def test_discount_schedule_equals_the_closed_form_discount():
+    """gamma_gap_final = f: the updates of iteration i use the discount
+    gamma + (1 - gamma)(1 - f) i / (H - 1), H the run's iterations.  Reference: the same
+    update phase with that discount (float64 closed form) as a constant, f = 1; at f = 1
+    the discount is gamma exactly (bit-identical to the constant run)."""
+    env = ToyReach(episode_length=40)
+    tr = make_train(CFG, env)
+    agent = tr.agent
+    replay = program._transition_replay(CFG, env)
+    phase, _ = program._updates(CFG, agent, replay)
+    hp = jax.tree.map(lambda x: x[0], _hp(env, 1))
+    ts = tr.init(jax.random.PRNGKey(3), hp)
+    ts, _ = tr.chunk(ts, hp, jnp.int32(0))  # a buffer with rows, past the warm-up
+    H = float(CFG.total_iters)
+    run = jax.jit(phase)
+    key, frozen = jax.random.PRNGKey(7), jnp.asarray(False)
+
+    def critic(hp_, i):
+        ts_i, _, _ = run(ts, hp_, jnp.int32(i), key, frozen)
+        return jax.tree.leaves(ts_i.agent.critic)
+
+    g0, f = 0.9, 0.2
+    sched = hp.replace(update=hp.update.replace(gamma=jnp.float32(g0)),
+                       gamma_gap_final=jnp.float32(f))
+    for i in (0, 20, CFG.total_iters - 1):
+        g_ref = g0 + (1 - g0) * (1 - f) * i / (H - 1)  # float64
+        const = hp.replace(update=hp.update.replace(gamma=jnp.float32(g_ref)))
+        for a, b in zip(critic(sched, i), critic(const, i)):
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
+    last = CFG.total_iters - 1
+    assert abs(g0 + (1 - g0) * (1 - f) - 0.98) < 1e-12  # the schedule ends at 0.98
+    # the discount matters in this update, so the comparison above can fail
+    flat = hp.replace(update=hp.update.replace(gamma=jnp.float32(g0)))
+    assert not all(np.allclose(a, b) for a, b in zip(critic(sched, last), critic(flat, last)))
+    # f = 1: the constant discount, bit for bit, at any iteration
+    for a, b in zip(critic(flat, last), critic(flat, 0)):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_bootstrap_on_truncation_not_termination(toy):

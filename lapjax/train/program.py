@@ -33,8 +33,11 @@ Schedules over the run: ``progress = i / (horizon - 1)`` of the (unbatched) iter
 index, ``horizon = HParams.horizon`` the run's whole budget in iterations (data, not part
 of the compiled program, so a program cached for one budget schedules another correctly),
 scales both learning rates by ``cosine_scale(progress, lr_final)`` and the Gaussian
-/ OU exploration std by ``linear_scale(progress, noise_final)``; both fractions are
-``HParams`` leaves (1 = constant, the paper), so they can be swept.  With
+/ OU exploration std by ``linear_scale(progress, noise_final)``, and raises the discount
+of the updates to ``gamma_t = gamma + (1 - gamma) (1 - gamma_gap_final) progress`` (its
+gap ``1 - gamma`` falls linearly to ``gamma_gap_final`` of itself; the TD target and the
+n-step returns both use ``gamma_t``); the fractions are ``HParams`` leaves (1 = constant,
+the paper), so they can be swept.  With
 ``exploration = "ou"`` every env carries a unit-variance AR(1) noise state
 (``TrainState.noise``), redrawn from its stationary law when its episode ends.
 
@@ -146,6 +149,7 @@ class HParams:
     noise_std: Array
     lr_final: Array  # learning rates anneal (cosine) to this fraction at the last iteration
     noise_final: Array  # Gaussian exploration std anneals (linearly) to this fraction
+    gamma_gap_final: Array  # the discount's gap 1 - gamma anneals (linearly) to this fraction
     ou_theta: Array  # mean reversion of the "ou" exploration noise (1 = white)
     horizon: Array  # iterations of the whole run (TrainConfig.total_iters): schedules' length
     env: PyTree  # the environment's EnvParams
@@ -336,9 +340,12 @@ def _updates(cfg: TrainConfig, agent: DDPG, replay: _Replay):
     update, where the check and the select are cheapest)."""
 
     def phase(ts: TrainState, hp: HParams, i: Array, key: Array, frozen: Array):
-        lr_scale = cosine_scale(_progress(i, hp), hp.lr_final)
+        progress = _progress(i, hp)
+        lr_scale = cosine_scale(progress, hp.lr_final)
+        gamma = hp.update.gamma  # + 0 exactly at gamma_gap_final = 1
+        gamma = gamma + (1.0 - gamma) * (1.0 - hp.gamma_gap_final) * progress
         upd = hp.update.replace(actor_lr=hp.update.actor_lr * lr_scale,
-                                critic_lr=hp.update.critic_lr * lr_scale)
+                                critic_lr=hp.update.critic_lr * lr_scale, gamma=gamma)
 
         def one(carry, j):
             agent_state, buf, bad = carry
