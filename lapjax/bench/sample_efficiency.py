@@ -29,7 +29,7 @@ Methods (``--methods``, comma-separated; default all):
   action cost, γ 0.9, 50k env steps); its ablations ``efficient-no-action-cost``,
   ``efficient-paper-reward``, ``efficient-no-layernorm``, ``efficient-utd-1/16``
   (update-to-data 1/16), ``efficient-gamma-0.95`` (``fast``'s discount), ``efficient-gamma-rise``
-  (the discount rising linearly from 0.9 to 0.97 over the run, ``gamma_gap_final`` 0.3)
+  (the discount rising linearly from 0.9 to 0.95 over the run, ``gamma_gap_final`` 0.5)
   each change one thing; ``efficient-no-her`` (uniform ring replay: no relabeling and, without episode
   order, one-step returns); ``efficient-gamma-0.98`` is the preset until 2026-12-22 (γ 0.98,
   100k env steps), and ``efficient-1-step`` (one-step returns),
@@ -105,9 +105,9 @@ ABLATIONS = {
     "efficient-utd-1/16": {"updates_per_iter": 1},
     # fast's discount (docs/results/cheap_learning.md §12)
     "efficient-gamma-0.95": {"gamma": 0.95},
-    # the discount rising from 0.9 to 0.97 over the run (its gap 1 - γ to 0.3 of itself;
+    # the discount rising from 0.9 to 0.95 over the run (its gap 1 - γ to half of itself;
     # docs/results/cheap_learning.md §14)
-    "efficient-gamma-rise": {"gamma_gap_final": 0.3},
+    "efficient-gamma-rise": {"gamma_gap_final": 0.5},
 }
 LAPJAX_METHODS = ["efficient", *ABLATIONS, "fast", "paper-d2", "paper-d1"]
 #: the task the brax peers learn by default (train_peer's defaults): lapjax's descriptor,
