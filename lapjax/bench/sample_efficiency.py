@@ -29,8 +29,8 @@ Methods (``--methods``, comma-separated; default all):
   action cost, γ 0.9, 50k env steps); its ablations ``efficient-no-action-cost``,
   ``efficient-paper-reward``, ``efficient-no-layernorm``, ``efficient-utd-1/16``
   (update-to-data 1/16), ``efficient-gamma-0.95`` (``fast``'s discount), ``efficient-gamma-rise``
-  (the discount rising linearly from 0.9 to 0.95 over the run, ``gamma_gap_final`` 0.5)
-  each change one thing; ``efficient-no-her`` (uniform ring replay: no relabeling and, without episode
+  (the discount rising linearly from 0.9 to 0.95 over the run, ``gamma_gap_final`` 0.5),
+  ``efficient-utd-4`` (update-to-data 4) each change one thing; ``efficient-no-her`` (uniform ring replay: no relabeling and, without episode
   order, one-step returns); ``efficient-gamma-0.98`` is the preset until 2026-12-22 (γ 0.98,
   100k env steps), and ``efficient-1-step`` (one-step returns),
   ``efficient-1-step-utd-1`` / ``efficient-1-step-utd-4`` (that at ratio 1 / 4) are
@@ -108,6 +108,8 @@ ABLATIONS = {
     # the discount rising from 0.9 to 0.95 over the run (its gap 1 - γ to half of itself;
     # docs/results/cheap_learning.md §14)
     "efficient-gamma-rise": {"gamma_gap_final": 0.5},
+    # update-to-data 4: 64 updates per vector step of 16 envs (§14)
+    "efficient-utd-4": {"updates_per_iter": 64},
 }
 LAPJAX_METHODS = ["efficient", *ABLATIONS, "fast", "paper-d2", "paper-d1"]
 #: the task the brax peers learn by default (train_peer's defaults): lapjax's descriptor,
