@@ -104,9 +104,7 @@ def test_discount_schedule_equals_the_closed_form_discount():
     the discount is gamma exactly (bit-identical to the constant run)."""
     env = ToyReach(episode_length=40)
     tr = make_train(CFG, env)
-    agent = tr.agent
-    replay = program._transition_replay(CFG, env)
-    phase, _ = program._updates(CFG, agent, replay)
+    phase, _ = program._updates(CFG, tr.agent, program._transition_replay(CFG, env))
     hp = jax.tree.map(lambda x: x[0], _hp(env, 1))
     ts = tr.init(jax.random.PRNGKey(3), hp)
     ts, _ = tr.chunk(ts, hp, jnp.int32(0))  # a buffer with rows, past the warm-up

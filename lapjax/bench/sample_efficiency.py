@@ -28,10 +28,11 @@ Methods (``--methods``, comma-separated; default all):
   + LayerNorm critics at an update-to-data ratio of 2, the ``"log"`` reward with a 0.05
   action cost, γ 0.9, 50k env steps); its ablations ``efficient-no-action-cost``,
   ``efficient-paper-reward``, ``efficient-no-layernorm``, ``efficient-utd-1/16``
-  (update-to-data 1/16), ``efficient-gamma-0.95`` (``fast``'s discount), ``efficient-gamma-rise``
-  (the discount rising linearly from 0.9 to 0.95 over the run, ``gamma_gap_final`` 0.5),
-  ``efficient-utd-4`` (update-to-data 4) each change one thing; ``efficient-no-her`` (uniform ring replay: no relabeling and, without episode
-  order, one-step returns); ``efficient-gamma-0.98`` is the preset until 2026-12-22 (γ 0.98,
+  (update-to-data 1/16), ``efficient-gamma-0.95`` (``fast``'s discount),
+  ``efficient-gamma-rise`` (the discount rising linearly from 0.9 to 0.95 over the run,
+  ``gamma_gap_final`` 0.5), ``efficient-utd-4`` (update-to-data 4) each change one thing;
+  ``efficient-no-her`` (uniform ring replay: no relabeling and, without episode order,
+  one-step returns); ``efficient-gamma-0.98`` is the preset until 2026-12-22 (γ 0.98,
   100k env steps), and ``efficient-1-step`` (one-step returns),
   ``efficient-1-step-utd-1`` / ``efficient-1-step-utd-4`` (that at ratio 1 / 4) are
   ablations of it;

@@ -342,7 +342,10 @@ def _updates(cfg: TrainConfig, agent: DDPG, replay: _Replay):
     def phase(ts: TrainState, hp: HParams, i: Array, key: Array, frozen: Array):
         progress = _progress(i, hp)
         lr_scale = cosine_scale(progress, hp.lr_final)
-        gamma = hp.update.gamma  # + 0 exactly at gamma_gap_final = 1
+        # gamma_t = 1 - (1 - gamma) * linear_scale(progress, gamma_gap_final), written as
+        # gamma + ... so that it is gamma bit for bit at gamma_gap_final = 1 (1 - (1 - g)
+        # rounds for g < 0.5); the §14 screens of docs/results/cheap_learning.md ran this form
+        gamma = hp.update.gamma
         gamma = gamma + (1.0 - gamma) * (1.0 - hp.gamma_gap_final) * progress
         upd = hp.update.replace(actor_lr=hp.update.actor_lr * lr_scale,
                                 critic_lr=hp.update.critic_lr * lr_scale, gamma=gamma)
