@@ -30,7 +30,8 @@ Methods (``--methods``, comma-separated; default all):
   ``efficient-paper-reward``, ``efficient-no-layernorm``, ``efficient-utd-1/16``
   (update-to-data 1/16), ``efficient-gamma-0.95`` (``fast``'s discount),
   ``efficient-gamma-rise`` (the discount rising linearly from 0.9 to 0.95 over the run,
-  ``gamma_gap_final`` 0.5), ``efficient-utd-4`` (update-to-data 4) each change one thing;
+  ``gamma_gap_final`` 0.5), ``efficient-utd-4`` (update-to-data 4) each change one thing,
+  ``efficient-utd-4-gamma-rise`` the last two together;
   ``efficient-no-her`` (uniform ring replay: no relabeling and, without episode order,
   one-step returns); ``efficient-gamma-0.98`` is the preset until 2026-12-22 (γ 0.98,
   100k env steps), and ``efficient-1-step`` (one-step returns),
@@ -111,6 +112,8 @@ ABLATIONS = {
     "efficient-gamma-rise": {"gamma_gap_final": 0.5},
     # update-to-data 4: 64 updates per vector step of 16 envs (§14)
     "efficient-utd-4": {"updates_per_iter": 64},
+    # both: update-to-data 4 with the discount rising from 0.9 to 0.95 (§15)
+    "efficient-utd-4-gamma-rise": {"updates_per_iter": 64, "gamma_gap_final": 0.5},
 }
 LAPJAX_METHODS = ["efficient", *ABLATIONS, "fast", "paper-d2", "paper-d1"]
 #: the task the brax peers learn by default (train_peer's defaults): lapjax's descriptor,
