@@ -112,9 +112,10 @@ ABLATIONS = {
     "efficient-gamma-rise": {"gamma_gap_final": 0.5},
     # update-to-data 4: 64 updates per vector step of 16 envs (§14)
     "efficient-utd-4": {"updates_per_iter": 64},
-    # both: update-to-data 4 with the discount rising from 0.9 to 0.95 (§15)
-    "efficient-utd-4-gamma-rise": {"updates_per_iter": 64, "gamma_gap_final": 0.5},
 }
+# both: update-to-data 4 with the discount rising from 0.9 to 0.95 (§15)
+ABLATIONS["efficient-utd-4-gamma-rise"] = {**ABLATIONS["efficient-utd-4"],
+                                           **ABLATIONS["efficient-gamma-rise"]}
 LAPJAX_METHODS = ["efficient", *ABLATIONS, "fast", "paper-d2", "paper-d1"]
 #: the task the brax peers learn by default (train_peer's defaults): lapjax's descriptor,
 #: the paper's reward, no action cost
