@@ -533,7 +533,7 @@ def test_sb3_fine_features_are_lapjaxs_fine_descriptor():
 
 def test_peer_variants_train_brax_with_their_keywords_and_task(tmp_path, monkeypatch):
     """Each variant reaches brax's trainer with its keywords and task; the update ratio of
-    sac-utd-1 / -2 is lapjax's definition (updates per env step: 16 envs x k / 16)."""
+    sac-utd-1 / -2 / -4 is lapjax's definition (updates per env step: 16 envs x k / 16)."""
     from lapjax.bench import peers
 
     seen = {}
@@ -543,7 +543,7 @@ def test_peer_variants_train_brax_with_their_keywords_and_task(tmp_path, monkeyp
         return {"curve": [{**POINT, "elapsed_s": 1.0}], "params_count": 1, "compile_s": 0.0}
 
     monkeypatch.setattr(peers, "train_peer", fake)
-    for m, ratio in (("sac-utd-1", 1.0), ("sac-utd-2", 2.0)):
+    for m, ratio in (("sac-utd-1", 1.0), ("sac-utd-2", 2.0), ("sac-utd-4", 4.0)):
         seen.clear()
         res = se.run_peer(m, seeds=1, eval_every=1000, eval_n=16, lesion_seed=0,
                           total_steps=2000, smoke=False)

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from lapjax import jsonout
+from lapjax.train import presets
 
 ROOT = Path(__file__).parents[1]
 SECTIONS = ["info", "env", "learner_paper", "learner_fast", "learner_efficient", "paper_protocol",
@@ -44,9 +45,11 @@ def test_small_run_has_every_section(small):
         # runs of 100k env steps per hour: the env-step rate over 100k, per hour
         c = cases[0]
         assert c["runs_of_100k_per_hour"] == pytest.approx(c["env_steps_per_s"] * 3600 / 1e5)
-    # the efficient case trains at its preset's update ratio (32 updates per 16-env step)
+    # the efficient case trains at its preset's update ratio (64 updates per 16-env step)
     eff = s["learner_efficient"]["result"]["cases"][0]
-    assert eff["updates_per_s"] / eff["env_steps_per_s"] == pytest.approx(2.0)
+    p = presets.preset("efficient")
+    assert eff["updates_per_s"] / eff["env_steps_per_s"] == pytest.approx(
+        p["updates_per_iter"] / p["num_envs"])
     paper = s["paper_protocol"]
     assert paper["result"]["n_runs"] == 1 and paper["eval"]
     assert paper["result"]["mean"]["env_steps"] == paper["budget"]["total_steps"]

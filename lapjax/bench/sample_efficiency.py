@@ -25,18 +25,18 @@ How it counts (what a paper needs):
 Methods (``--methods``, comma-separated; default all):
 
 * ``efficient`` -- the ``efficient`` preset (TD3 + hindsight relabeling + 3-step returns
-  + LayerNorm critics at an update-to-data ratio of 2, the ``"log"`` reward with a 0.05
-  action cost, γ 0.9, 50k env steps); its ablations ``efficient-no-action-cost``,
-  ``efficient-paper-reward``, ``efficient-no-layernorm``, ``efficient-utd-1/16``
-  (update-to-data 1/16), ``efficient-gamma-0.95`` (``fast``'s discount),
-  ``efficient-gamma-rise`` (the discount rising linearly from 0.9 to 0.95 over the run,
-  ``gamma_gap_final`` 0.5), ``efficient-utd-4`` (update-to-data 4) each change one thing,
-  ``efficient-utd-4-gamma-rise`` the last two together;
-  ``efficient-no-her`` (uniform ring replay: no relabeling and, without episode order,
-  one-step returns); ``efficient-gamma-0.98`` is the preset until 2026-12-22 (γ 0.98,
-  100k env steps), and ``efficient-1-step`` (one-step returns),
-  ``efficient-1-step-utd-1`` / ``efficient-1-step-utd-4`` (that at ratio 1 / 4) are
-  ablations of it;
+  + LayerNorm critics at an update-to-data ratio of 4, the ``"log"`` reward with a 0.05
+  action cost, γ rising from 0.9 to 0.95 over the run, 50k env steps); its ablations
+  ``efficient-no-action-cost``, ``efficient-paper-reward``, ``efficient-no-layernorm``,
+  ``efficient-utd-1/16`` (update-to-data 1/16), ``efficient-utd-4`` (a constant γ 0.9)
+  each change one thing, ``efficient-no-her`` (uniform ring replay: no relabeling and,
+  without episode order, one-step returns) two; ``efficient-utd-2`` is the preset of
+  2026-12-22 to 2026-12-24 (update-to-data 2, a constant γ 0.9), and
+  ``efficient-gamma-0.95`` (``fast``'s discount) and ``efficient-gamma-rise`` (the rising
+  discount at ratio 2) are ablations of it; ``efficient-gamma-0.98`` is the preset until
+  2026-12-22 (that at γ 0.98, 100k env steps), and ``efficient-1-step`` (one-step
+  returns), ``efficient-1-step-utd-1`` / ``efficient-1-step-utd-4`` (that at ratio 1 / 4)
+  are ablations of it;
 * ``fast`` -- the ``fast`` preset (its own 2.4M budget unless ``--budget-of``);
 * ``paper-d2`` / ``paper-d1`` -- the paper's DDPG (docs/MODEL.md §7) with descriptor two
   (``paper20``) / one (``joints``), for ``--budget`` env steps per seed (the paper's
@@ -44,11 +44,12 @@ Methods (``--methods``, comma-separated; default all):
 * ``sac`` / ``ppo`` -- brax's own trainers on the same env, with lesions redrawn at every
   reset (:mod:`lapjax.bench.peers`), evaluated by lapjax's evaluation, at
   :mod:`lapjax.bench.peers`' defaults and the paper reward; their variants
-  (:data:`PEER_VARIANTS`) ``sac-utd-1`` / ``sac-utd-2`` (update-to-data 1 / 2, as
-  ``efficient``'s rows), ``sac-utd-1-paper`` (ratio 1, the paper reward), ``ppo-256`` /
-  ``ppo-1024`` (256 / 1,024 envs) and ``ppo-256-paper``, each with the task's best reward (``log`` + action cost 0.05) unless
-  named ``-paper``; ``--peer-set METHOD:KEY=VALUE`` changes a brax keyword or the task
-  (``reward``, ``action_cost``) of one peer for a tuning run, recorded in its settings;
+  (:data:`PEER_VARIANTS`) ``sac-utd-1`` / ``sac-utd-2`` / ``sac-utd-4`` (update-to-data
+  1 / 2 / 4, as ``efficient``'s rows), ``sac-utd-1-paper`` (ratio 1, the paper reward),
+  ``ppo-256`` / ``ppo-1024`` (256 / 1,024 envs) and ``ppo-256-paper``, each with the
+  task's best reward (``log`` + action cost 0.05) unless named ``-paper``; ``--peer-set
+  METHOD:KEY=VALUE`` changes a brax keyword or the task (``reward``, ``action_cost``) of
+  one peer for a tuning run, recorded in its settings;
 * ``sb3-td3-her`` -- Stable-Baselines3's TD3 with its ``HerReplayBuffer`` on the goal env
   (:mod:`lapjax.bench.sb3_peer`; the ``peers`` extra, refused with the install hint
   without it), and ``sb3-td3-her-paper`` with the paper reward (:data:`SB3_VARIANTS`);
@@ -87,35 +88,37 @@ from lapjax.train import presets
 from lapjax.train import settings as settings_table
 from lapjax.errors import InputError
 
-# each against the efficient preset: one change (the ring replay: two); the rows of the
-# 2026-12-16 development table are one change (the ratio rows: two) against the preset of
-# then, efficient-gamma-0.98
+# each against the efficient preset: one change (the ring replay: two); the older presets
+# (efficient-utd-2, efficient-gamma-0.98) and the rows measured against them change
+# their keys too, so that each method's settings stay the ones its results were run with
+#: the preset from 2026-12-22 to 2026-12-24: update-to-data 2, a constant γ 0.9
+EFFICIENT_UTD_2 = {"updates_per_iter": 32, "gamma_gap_final": 1.0}
 #: the preset as the development table (2026-12-16) and the first held-out table
-#: (2026-12-18) measured it: γ 0.98 and 100k env steps; the ablations of that table keep both
-EFFICIENT_GAMMA_098 = {"gamma": 0.98, "total_steps": 100_000}
+#: (2026-12-18) measured it: that at γ 0.98 and 100k env steps; its ablations keep both
+EFFICIENT_GAMMA_098 = {**EFFICIENT_UTD_2, "gamma": 0.98, "total_steps": 100_000}
 ABLATIONS = {
+    "efficient-utd-2": dict(EFFICIENT_UTD_2),
     "efficient-gamma-0.98": dict(EFFICIENT_GAMMA_098),
     "efficient-1-step": {**EFFICIENT_GAMMA_098, "n_step": 1},
-    # the update-to-data ratio, measured with one-step returns (the preset before n-step)
+    # the update-to-data ratio, measured with one-step returns (the preset before n-step);
+    # ratio 4 is the preset's own, so that row's setting has no updates_per_iter key
     "efficient-1-step-utd-1": {**EFFICIENT_GAMMA_098, "n_step": 1, "updates_per_iter": 16},
-    "efficient-1-step-utd-4": {**EFFICIENT_GAMMA_098, "n_step": 1, "updates_per_iter": 64},
+    "efficient-1-step-utd-4": {**{k: v for k, v in EFFICIENT_GAMMA_098.items()
+                                  if k != "updates_per_iter"}, "n_step": 1},
     "efficient-no-action-cost": {"env.action_cost": 0.0},
     "efficient-paper-reward": {"reward": "paper"},
     # the ring buffer keeps no episode order, so no n-step returns either (two changes)
     "efficient-no-her": {"replay": "ring", "her_ratio": 0.0, "n_step": 1},
     "efficient-no-layernorm": {"layer_norm": False},
     "efficient-utd-1/16": {"updates_per_iter": 1},
-    # fast's discount (docs/results/cheap_learning.md §12)
-    "efficient-gamma-0.95": {"gamma": 0.95},
-    # the discount rising from 0.9 to 0.95 over the run (its gap 1 - γ to half of itself;
-    # docs/results/cheap_learning.md §14)
-    "efficient-gamma-rise": {"gamma_gap_final": 0.5},
-    # update-to-data 4: 64 updates per vector step of 16 envs (§14)
-    "efficient-utd-4": {"updates_per_iter": 64},
+    # update-to-data 4 at a constant γ 0.9 (docs/results/cheap_learning.md §14)
+    "efficient-utd-4": {"gamma_gap_final": 1.0},
+    # fast's discount, at ratio 2 (§12)
+    "efficient-gamma-0.95": {**EFFICIENT_UTD_2, "gamma": 0.95},
+    # the discount rising from 0.9 to 0.95 over the run (its gap 1 - γ to half of itself),
+    # at ratio 2 (§14)
+    "efficient-gamma-rise": {"updates_per_iter": 32},
 }
-# both: update-to-data 4 with the discount rising from 0.9 to 0.95 (§15)
-ABLATIONS["efficient-utd-4-gamma-rise"] = {**ABLATIONS["efficient-utd-4"],
-                                           **ABLATIONS["efficient-gamma-rise"]}
 LAPJAX_METHODS = ["efficient", *ABLATIONS, "fast", "paper-d2", "paper-d1"]
 #: the task the brax peers learn by default (train_peer's defaults): lapjax's descriptor,
 #: the paper's reward, no action cost
@@ -126,12 +129,13 @@ BEST_TASK = {"descriptor": "fine", "reward": "log", "action_cost": 0.05}
 PEER_VARIANTS: dict[str, tuple[str, dict, dict]] = {
     "sac": ("sac", {}, PEER_TASK),
     "ppo": ("ppo", {}, PEER_TASK),
-    # 16 envs x 16 (32) updates per vector step: update-to-data 1 (2), as efficient's rows;
-    # learning rate and batch tuned for sac-utd-1 on dev seed 0 / lesion seed 0 at 30k env
-    # steps over {3e-4, 1e-3} x {256, 512} (docs/results/peers_tuning.md); sac-utd-2 and
-    # sac-utd-1-paper take sac-utd-1's values
+    # 16 envs x 16 (32, 64) updates per vector step: update-to-data 1 (2, 4), as
+    # efficient's rows; learning rate and batch tuned for sac-utd-1 on dev seed 0 / lesion
+    # seed 0 at 30k env steps over {3e-4, 1e-3} x {256, 512} (docs/results/peers_tuning.md);
+    # sac-utd-2, sac-utd-4 and sac-utd-1-paper take sac-utd-1's values
     "sac-utd-1": ("sac", {"grad_updates_per_step": 16, "learning_rate": 1e-3}, BEST_TASK),
     "sac-utd-2": ("sac", {"grad_updates_per_step": 32, "learning_rate": 1e-3}, BEST_TASK),
+    "sac-utd-4": ("sac", {"grad_updates_per_step": 64, "learning_rate": 1e-3}, BEST_TASK),
     "sac-utd-1-paper": ("sac", {"grad_updates_per_step": 16, "learning_rate": 1e-3},
                         PEER_TASK),
     # the env counts PPO is made for: 256 (1,024) envs, 5,120 (20,480) env steps per PPO
