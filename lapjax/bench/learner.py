@@ -2,7 +2,8 @@
 
 For the paper network (900-900-60, BN, batch 16, 1 env per seed), the fast one (the
 ``fast`` preset's network, batch and env count) and the efficient one (128x128 LayerNorm
-critics, hindsight replay, 3-step returns, 32 updates per vector step), for several vmapped seed counts,
+critics, hindsight replay, 3-step returns, the ``efficient`` preset's ``updates_per_iter``
+updates per vector step), for several vmapped seed counts,
 in one run on one machine: compile once per (network, seeds), run one warm-up chunk,
 then time ``--iters`` iterations (every iteration: one env step of every env of every
 seed and ``updates_per_iter`` updates per seed).  Also times the two replay buffers'
