@@ -36,8 +36,8 @@ Methods (``--methods``, comma-separated; default all):
   discount at ratio 2) are ablations of it; ``efficient-gamma-0.98`` is the preset until
   2026-12-22 (that at γ 0.98, 100k env steps), and ``efficient-1-step`` (one-step
   returns), ``efficient-1-step-utd-1`` / ``efficient-1-step-utd-4`` (that at ratio 1 / 4)
-  are ablations of it; ``efficient-128-envs`` is the preset's learner at ``fast``'s data
-  rate (128 envs, one update per vector step, 3.2M env steps);
+  are ablations of it; ``efficient-128-envs`` is the preset's learner with one update per
+  vector step, as ``fast``, at 128 envs (3.2M env steps);
 * ``fast`` -- the ``fast`` preset (its own 2.4M budget unless ``--budget-of``);
 * ``paper-d2`` / ``paper-d1`` -- the paper's DDPG (docs/MODEL.md §7) with descriptor two
   (``paper20``) / one (``joints``), for ``--budget`` env steps per seed (the paper's
@@ -119,7 +119,7 @@ ABLATIONS = {
     # the discount rising from 0.9 to 0.95 over the run (its gap 1 - γ to half of itself),
     # at ratio 2 (§14)
     "efficient-gamma-rise": {"updates_per_iter": 32},
-    # fast's data rate: 128 envs, one update per vector step (update-to-data 1/128), over
+    # fast's regime at 128 envs: one update per vector step (update-to-data 1/128), over
     # 3.2M env steps = 25k updates (§17)
     "efficient-128-envs": {"num_envs": 128, "updates_per_iter": 1, "total_steps": 3_200_000,
                            "warmup_steps": 10_000, "buffer_size": 400_000},
