@@ -30,7 +30,8 @@ AT = (20_000, 30_000, 50_000, 100_000, 1_000_000)  # 25k lies between evaluation
 
 
 def _k(x) -> str:
-    """Env steps as the benchmark's table writes them ("n.r." when not reached), 1M up as M to three digits."""
+    """Env steps as the benchmark's table writes them ("n.r." when not reached); from 1M
+    on in M, to three digits."""
     from lapjax.bench.sample_efficiency import _fmt_steps
 
     return f"{x / 1e6:.3g}M" if x is not None and x >= 1e6 else _fmt_steps(x)
