@@ -112,7 +112,8 @@ def test_integer_bounds_are_enforced(key):
 @pytest.mark.parametrize("key", [k for k in settings.KEYS if k.bounds], ids=lambda k: k.name)
 def test_float_bounds_are_enforced(key):
     """Every bound refuses a value just outside it and accepts its edge values."""
-    s = {**presets.preset("fast"), "action_smoothing": True, "batch_norm": False}
+    s = {**presets.preset("fast"), "action_smoothing": True, "batch_norm": False,
+         "stop_at_success": 0.5}  # stop_at_ratio > 0 needs it
     for b in key.bounds:
         edges = [x for x in (-math.pi, -1.0, 0.0, 1.0, math.pi) if b.ok(x)]
         outside = [x for x in (-4.0, -1e-3, 0.0, 1.0, 1.001, 4.0) if not b.ok(x)]

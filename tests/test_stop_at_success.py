@@ -1,6 +1,6 @@
 """``stop_at_success``: the runs end at the first evaluation where every run reaches the
-target; until then they are the runs without it, row for row; a resume of a stopped
-run adds nothing."""
+target (with ``stop_at_ratio``, the path bar as well); until then they are the runs
+without it, row for row; a resume of a stopped run adds nothing."""
 
 import csv
 import json
@@ -29,13 +29,16 @@ def full(tmp_path_factory):
     return out
 
 
-def _first_reached(rows: list[dict], target: float) -> int:
-    """The env steps of the first evaluation at which every run's success >= target,
-    computed from the rows of the run that trained its whole budget."""
-    by: dict[int, list[float]] = {}
+def _first_reached(rows: list[dict], target: float, ratio: float = 0.0) -> int:
+    """The env steps of the first evaluation at which every run's success >= target (and,
+    with ``ratio`` > 0, its median ratio to the IK minimum <= ratio), computed from the
+    rows of the run that trained its whole budget; 0 if there is none."""
+    by: dict[int, list[bool]] = {}
     for r in rows:
-        by.setdefault(int(r["env_steps"]), []).append(float(r["success_rate"]))
-    return next(s for s in sorted(by) if min(by[s]) >= target)
+        ok = float(r["success_rate"]) >= target and (
+            ratio == 0 or float(r["median_ratio_to_min"]) <= ratio)  # "nan" compares False
+        by.setdefault(int(r["env_steps"]), []).append(ok)
+    return next((s for s in sorted(by) if all(by[s])), 0)
 
 
 def test_the_runs_end_at_the_first_evaluation_every_run_reaches(full, tmp_path):
@@ -88,6 +91,36 @@ def test_a_target_never_reached_trains_the_whole_budget(full, tmp_path):
         assert (out / name).read_bytes() == (full / name).read_bytes()
 
 
+def test_the_path_bar_holds_the_stop_back(full, tmp_path):
+    """stop_at_ratio: a success target alone would stop at the first evaluation; the path
+    bar (set between the runs' ratios there and their best later) moves the stop to the
+    first evaluation where both hold, or to the budget's end."""
+    rows = _eval(full)
+    first = [r for r in rows if int(r["env_steps"]) == 160]
+    ratios = [float(r["median_ratio_to_min"]) for r in rows]
+    assert all(x == x for x in ratios), "every evaluation should have a success (loose task)"
+    target = min(float(r["success_rate"]) for r in first)
+    assert target > 0 and _first_reached(rows, target) == 160
+    worst_first = max(float(r["median_ratio_to_min"]) for r in first)
+    below = worst_first * 0.999  # just below the worst run's ratio at 160
+    # a bar every run passes at 160 keeps the stop there; one just below the worst run's
+    # ratio there must hold it back (to a later evaluation, or to no stop at all)
+    for bar, want_at in ((worst_first, 160), (below, _first_reached(rows, target, below))):
+        out = tmp_path / f"bar{bar}"
+        summary = driver.run_training(
+            tiny_settings(**EASY, stop_at_success=target, stop_at_ratio=bar), {}, out,
+            progress=False, plot=False)
+        got = _eval(out)
+        assert want_at != 160 or bar == worst_first
+        if want_at:
+            assert summary["stopped_at_ratio"] == bar
+            assert [r["env_steps"] for r in summary["runs"]] == [want_at, want_at]
+            assert max(int(r["env_steps"]) for r in got) == want_at
+        else:
+            assert "stopped_at_success" not in summary
+            assert (out / "eval.csv").read_bytes() == (full / "eval.csv").read_bytes()
+
+
 def test_reached_target_leaves_diverged_runs_out():
     stats = [{"success_rate": 0.96}, {"success_rate": 0.1}, {"success_rate": 0.95}]
     assert not driver.reached_target(stats, {}, 0.95)
@@ -96,7 +129,30 @@ def test_reached_target_leaves_diverged_runs_out():
     assert driver.reached_target(stats[1:2], {0: {}}, 0.99)  # every run diverged
 
 
+def test_reached_target_with_a_path_bar():
+    nan = float("nan")
+    stats = [{"success_rate": 0.96, "median_ratio_to_min": 1.01},
+             {"success_rate": 0.97, "median_ratio_to_min": 1.05}]
+    assert driver.reached_target(stats, {}, 0.95, 0.0)  # no bar: success alone
+    assert driver.reached_target(stats, {}, 0.95, 1.05)
+    assert not driver.reached_target(stats, {}, 0.95, 1.02)
+    assert driver.reached_target(stats, {1: {}}, 0.95, 1.02)  # the slow run diverged
+    assert not driver.reached_target([{"success_rate": 1.0, "median_ratio_to_min": nan}],
+                                     {}, 0.95, 1.5)  # no path measured: not reached
+
+
 @pytest.mark.parametrize("bad", [-0.1, 1.5])
 def test_a_target_outside_0_1_is_one_line(bad):
     with pytest.raises(InputError, match="stop_at_success: got"):
         table.validate(tiny_settings(stop_at_success=bad))
+
+
+@pytest.mark.parametrize("bad", [-1.0, -1e-3])
+def test_a_negative_path_bar_is_one_line(bad):
+    with pytest.raises(InputError, match=r"stop_at_ratio: got .*allowed >= 0"):
+        table.validate(tiny_settings(stop_at_success=0.9, stop_at_ratio=bad))
+
+
+def test_a_path_bar_needs_a_success_target():
+    with pytest.raises(InputError, match="stop_at_ratio: got 1.02 with stop_at_success 0"):
+        table.validate(tiny_settings(stop_at_ratio=1.02))

@@ -542,8 +542,9 @@ def _one_chunk(plan: _Plan, prog: _Tally, state, hp, c: int, fail_on_diverge: bo
                      plan.n_runs)
         prog.last_stats = summarize_runs(ev, len(runs))
         stop_at = float(plan.settings.get("stop_at_success", 0.0))
+        ratio_at = float(plan.settings.get("stop_at_ratio", 0.0))
         if not is_last and stop_at > 0 and reached_target(prog.last_stats, prog.diverged,
-                                                          stop_at):
+                                                          stop_at, ratio_at):
             is_last = prog.stopped = True  # this evaluation is the final one
         erows = _eval_rows(prog.last_stats, runs, env_steps, is_last)
         if plan.writer:
@@ -554,10 +555,18 @@ def _one_chunk(plan: _Plan, prog: _Tally, state, hp, c: int, fail_on_diverge: bo
     return state, hp, out, rows, erows
 
 
-def reached_target(stats: list[dict], diverged: dict, stop_at: float) -> bool:
+def reached_target(stats: list[dict], diverged: dict, stop_at: float,
+                   ratio_at: float = 0.0) -> bool:
     """``stop_at_success``: every run not in ``diverged`` has an evaluation success rate
-    of at least ``stop_at`` (true when every run diverged: none has anything left to learn)."""
-    return all(s["success_rate"] >= stop_at for r, s in enumerate(stats) if r not in diverged)
+    of at least ``stop_at`` and, with ``ratio_at`` > 0 (``stop_at_ratio``), a median steps
+    to target ÷ IK minimum of at most ``ratio_at`` (true when every run diverged: none has
+    anything left to learn)."""
+    def ok(s):
+        if s["success_rate"] < stop_at:
+            return False
+        return ratio_at <= 0 or s["median_ratio_to_min"] <= ratio_at  # NaN: not reached
+
+    return all(ok(s) for r, s in enumerate(stats) if r not in diverged)
 
 
 def _chunk_info(plan: _Plan, prog: _Tally, out: ChunkOut, iters: int, dt: float) -> dict:
@@ -586,8 +595,12 @@ def _finish(plan: _Plan, prog: _Tally, state, plot: bool) -> dict:
     summary = _summary(plan.runs, prog.final_stats, counters, wall, prog.diverged)
     if prog.stopped:
         summary["stopped_at_success"] = float(plan.settings["stop_at_success"])
+        ratio_at = float(plan.settings.get("stop_at_ratio", 0.0))
+        if ratio_at > 0:
+            summary["stopped_at_ratio"] = ratio_at
         summary["note"] += ("; the runs ended before their budget, at the first evaluation "
-                            "where every run reached stop_at_success")
+                            "where every run reached stop_at_success"
+                            + (" and stop_at_ratio" if ratio_at > 0 else ""))
     if plan.writer:
         (plan.out / "summary.json").write_text(jsonout.dumps(summary, indent=1))
         if plot:

@@ -133,6 +133,10 @@ KEYS: tuple[Key, ...] = (
     _k("stop_at_success", "static", "float", 0.0, "budget",
        "end the runs at the first evaluation where every run (a diverged one apart) has at "
        "least this success rate; 0: train the whole budget", bounds=(UNIT,), optional=True),
+    _k("stop_at_ratio", "static", "float", 0.0, "budget",
+       "with `stop_at_success`: every such run's median steps to target ÷ the IK minimum must "
+       "also be at most this; 0: success alone", bounds=(NONNEG,), optional=True,
+       rule="> 0 only with `stop_at_success` > 0"),
     _k("eval_n", "static", "int", 1000, "runs", "evaluation lesions", **_I1),
     _k("eval_every", "static", "int", 120_000, "budget", "env steps between evaluations",
        **_I1),
@@ -361,6 +365,10 @@ def _cross_rules(s: dict) -> None:
         raise InputError(f"n_step: got {n_step} with replay {s.get('replay')!r}, allowed 1 "
                          "unless replay = her (n-step returns need each episode stored in "
                          "time order)")
+    if s.get("stop_at_ratio", 0.0) and not s.get("stop_at_success", 0.0):
+        raise InputError(f"stop_at_ratio: got {s['stop_at_ratio']} with stop_at_success 0, "
+                         "allowed 0 unless stop_at_success > 0 (the path bar is added to the "
+                         "success target)")
     ep = s.get("episode_length", 600)
     train_ep = s.get("train_episode_length", 0)
     if isinstance(train_ep, int) and isinstance(ep, int) and train_ep > ep:
