@@ -12,13 +12,14 @@
 set -euo pipefail
 OUT=${1:-runs/heldout}
 exec lapjax bench sample-efficiency \
-    --methods efficient,efficient-utd-2,efficient-utd-4,efficient-gamma-0.95,efficient-gamma-0.98,efficient-128-envs,fast,sac-utd-1,sac-utd-2,sac-utd-4,sac-utd-1-paper,sb3-td3-her,sb3-td3-her-paper,ppo-256,ppo-256-paper,ppo-1024 \
+    --methods efficient,efficient-utd-2,efficient-utd-4,efficient-gamma-0.95,efficient-gamma-0.98,efficient-128-envs,efficient-128-envs-pd1,fast,sac-utd-1,sac-utd-2,sac-utd-4,sac-utd-1-paper,sb3-td3-her,sb3-td3-her-paper,ppo-256,ppo-256-paper,ppo-1024 \
     --seeds 10 --seed-offset 100 --lesion-seed 1 --eval-every 10000 \
     --eval-every-of efficient=5000 --eval-every-of efficient-utd-2=5000 \
     --eval-every-of efficient-utd-4=5000 \
     --budget-of efficient-gamma-0.95=50000 \
     --budget-of efficient-gamma-0.98=100000 \
     --eval-every-of efficient-128-envs=200000 \
+    --eval-every-of efficient-128-envs-pd1=200000 \
     --eval-every-of fast=200000 \
     --seeds-of sac-utd-1=5 --budget-of sac-utd-1=50000 \
     --seeds-of sac-utd-2=5 --budget-of sac-utd-2=50000 \

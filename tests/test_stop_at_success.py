@@ -92,31 +92,35 @@ def test_a_target_never_reached_trains_the_whole_budget(full, tmp_path):
 
 
 def test_the_path_bar_holds_the_stop_back(full, tmp_path):
-    """stop_at_ratio: a success target alone would stop at the first evaluation; the path
-    bar (set between the runs' ratios there and their best later) moves the stop to the
-    first evaluation where both hold, or to the budget's end."""
+    """stop_at_ratio: with a success target every run meets at the first evaluation, a
+    path bar every run also meets there keeps the stop there; a bar just below the worst
+    run's ratio there moves the stop to the first evaluation where both hold (from the
+    full run's rows), or, if that is none before the last, lets the run train its budget."""
     rows = _eval(full)
-    first = [r for r in rows if int(r["env_steps"]) == 160]
-    ratios = [float(r["median_ratio_to_min"]) for r in rows]
-    assert all(x == x for x in ratios), "every evaluation should have a success (loose task)"
+    steps = sorted({int(r["env_steps"]) for r in rows})
+    first = [r for r in rows if int(r["env_steps"]) == steps[0]]
+    assert all(float(r["median_ratio_to_min"]) == float(r["median_ratio_to_min"])
+               for r in rows), "every evaluation should have a success (loose task)"
     target = min(float(r["success_rate"]) for r in first)
-    assert target > 0 and _first_reached(rows, target) == 160
+    assert target > 0 and _first_reached(rows, target) == steps[0]
     worst_first = max(float(r["median_ratio_to_min"]) for r in first)
-    below = worst_first * 0.999  # just below the worst run's ratio at 160
-    # a bar every run passes at 160 keeps the stop there; one just below the worst run's
-    # ratio there must hold it back (to a later evaluation, or to no stop at all)
-    for bar, want_at in ((worst_first, 160), (below, _first_reached(rows, target, below))):
+    below = worst_first * 0.999
+    assert _first_reached(rows, target, below) != steps[0]
+    for bar in (worst_first, below):
+        want_at = _first_reached(rows, target, bar)
         out = tmp_path / f"bar{bar}"
         summary = driver.run_training(
             tiny_settings(**EASY, stop_at_success=target, stop_at_ratio=bar), {}, out,
             progress=False, plot=False)
         got = _eval(out)
-        assert want_at != 160 or bar == worst_first
-        if want_at:
+        if want_at and want_at < steps[-1]:
             assert summary["stopped_at_ratio"] == bar
             assert [r["env_steps"] for r in summary["runs"]] == [want_at, want_at]
             assert max(int(r["env_steps"]) for r in got) == want_at
-        else:
+            assert [{k: v for k, v in r.items() if k != "final"} for r in got] == \
+                [{k: v for k, v in r.items() if k != "final"} for r in rows
+                 if int(r["env_steps"]) <= want_at]
+        else:  # met at the last evaluation or never: the whole budget, as without the stop
             assert "stopped_at_success" not in summary
             assert (out / "eval.csv").read_bytes() == (full / "eval.csv").read_bytes()
 

@@ -37,7 +37,8 @@ Methods (``--methods``, comma-separated; default all):
   2026-12-22 (that at γ 0.98, 100k env steps), and ``efficient-1-step`` (one-step
   returns), ``efficient-1-step-utd-1`` / ``efficient-1-step-utd-4`` (that at ratio 1 / 4)
   are ablations of it; ``efficient-128-envs`` is the preset's learner with one update per
-  vector step, as ``fast``, at 128 envs (3.2M env steps);
+  vector step, as ``fast``, at 128 envs (3.2M env steps), and ``efficient-128-envs-pd1``
+  that with no policy delay (the actor updated at every critic update) over 2.4M;
 * ``fast`` -- the ``fast`` preset (its own 2.4M budget unless ``--budget-of``);
 * ``paper-d2`` / ``paper-d1`` -- the paper's DDPG (docs/MODEL.md §7) with descriptor two
   (``paper20``) / one (``joints``), for ``--budget`` env steps per seed (the paper's
@@ -123,6 +124,11 @@ ABLATIONS = {
     # 3.2M env steps = 25k updates (§17)
     "efficient-128-envs": {"num_envs": 128, "updates_per_iter": 1, "total_steps": 3_200_000,
                            "warmup_steps": 10_000, "buffer_size": 400_000},
+    # that with the actor (and the targets) updated at every critic update, over 2.4M env
+    # steps = 18.7k updates (§18)
+    "efficient-128-envs-pd1": {"num_envs": 128, "updates_per_iter": 1,
+                               "total_steps": 2_400_000, "warmup_steps": 10_000,
+                               "buffer_size": 400_000, "policy_delay": 1},
 }
 LAPJAX_METHODS = ["efficient", *ABLATIONS, "fast", "paper-d2", "paper-d1"]
 #: the task the brax peers learn by default (train_peer's defaults): lapjax's descriptor,

@@ -134,8 +134,9 @@ KEYS: tuple[Key, ...] = (
        "end the runs at the first evaluation where every run (a diverged one apart) has at "
        "least this success rate; 0: train the whole budget", bounds=(UNIT,), optional=True),
     _k("stop_at_ratio", "static", "float", 0.0, "budget",
-       "with `stop_at_success`: every such run's median steps to target ÷ the IK minimum must "
-       "also be at most this; 0: success alone", bounds=(NONNEG,), optional=True,
+       "with `stop_at_success`: every such run's median over its successful evaluation "
+       "lesions of steps to target ÷ the IK minimum must also be at most this; 0: success "
+       "alone", bounds=(NONNEG,), optional=True,
        rule="> 0 only with `stop_at_success` > 0"),
     _k("eval_n", "static", "int", 1000, "runs", "evaluation lesions", **_I1),
     _k("eval_every", "static", "int", 120_000, "budget", "env steps between evaluations",
