@@ -98,6 +98,8 @@ EFFICIENT_UTD_2 = {"updates_per_iter": 32, "gamma_gap_final": 1.0}
 #: the preset as the development table (2026-12-16) and the first held-out table
 #: (2026-12-18) measured it: that at γ 0.98 and 100k env steps; its ablations keep both
 EFFICIENT_GAMMA_098 = {**EFFICIENT_UTD_2, "gamma": 0.98, "total_steps": 100_000}
+EFFICIENT_128_ENVS = {"num_envs": 128, "updates_per_iter": 1, "total_steps": 3_200_000,
+                      "warmup_steps": 10_000, "buffer_size": 400_000}
 ABLATIONS = {
     "efficient-utd-2": dict(EFFICIENT_UTD_2),
     "efficient-gamma-0.98": dict(EFFICIENT_GAMMA_098),
@@ -122,13 +124,11 @@ ABLATIONS = {
     "efficient-gamma-rise": {"updates_per_iter": 32},
     # fast's regime at 128 envs: one update per vector step (update-to-data 1/128), over
     # 3.2M env steps = 25k updates (§17)
-    "efficient-128-envs": {"num_envs": 128, "updates_per_iter": 1, "total_steps": 3_200_000,
-                           "warmup_steps": 10_000, "buffer_size": 400_000},
+    "efficient-128-envs": EFFICIENT_128_ENVS,
     # that with the actor (and the targets) updated at every critic update, over 2.4M env
     # steps = 18.7k updates (§18)
-    "efficient-128-envs-pd1": {"num_envs": 128, "updates_per_iter": 1,
-                               "total_steps": 2_400_000, "warmup_steps": 10_000,
-                               "buffer_size": 400_000, "policy_delay": 1},
+    "efficient-128-envs-pd1": {**EFFICIENT_128_ENVS, "total_steps": 2_400_000,
+                               "policy_delay": 1},
 }
 LAPJAX_METHODS = ["efficient", *ABLATIONS, "fast", "paper-d2", "paper-d1"]
 #: the task the brax peers learn by default (train_peer's defaults): lapjax's descriptor,
