@@ -103,3 +103,46 @@ def test_cohort_lesions_are_inside_their_abdomen():
     for name, (lo, hi) in S.COHORT_RANGES.items():
         v = np.asarray(getattr(params, name))
         assert v.min() >= lo and v.max() <= hi and v.std() > 0
+
+
+def _as_float64(params):
+    return jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), params)
+
+
+@pytest.mark.parametrize("params, lesion", [POINTS[1], POINTS[3]])
+def test_float64_derivatives_match_float64_finite_differences_tightly(params, lesion):
+    """With float64 parameters (jax_enable_x64) the plan is a float64 function of the
+    lesion: the depth's own central differences and its gradient, and every derivative
+    of :func:`S.jacobians`, agree with the reference's float64 central differences to
+    1e-6 relative."""
+    les = np.asarray(lesion, np.float64)
+    with jax.enable_x64(True):
+        p64 = _as_float64(params)
+        depth = jax.jit(lambda x: plan(p64, x).depth)
+        h = 1e-6
+        own_fd = np.array([(float(depth(les + h * e)) - float(depth(les - h * e))) / (2 * h)
+                           for e in np.eye(3)])
+        grad = np.asarray(jax.grad(depth)(jnp.asarray(les)))
+        jac = S.jacobians(p64, les)
+    ref = {name: planning_study._reference_derivative(p64, les, name, plan_ref) for name in jac}
+    ref_depth = np.array([ref[f"lesion_{c}"][4] for c in "xyz"])
+    np.testing.assert_allclose(own_fd, ref_depth, rtol=1e-6, atol=0)
+    np.testing.assert_allclose(grad, ref_depth, rtol=1e-6, atol=0)
+    for name, d in jac.items():
+        assert d.dtype == np.float64, name
+        err = np.abs(np.asarray(d) - ref[name]) / np.maximum(np.abs(ref[name]), 1e-2)
+        assert err.max() < 1e-6, (name, np.asarray(d), ref[name])
+
+
+def test_float32_parameters_plan_in_float32():
+    """float32 parameters give a float32 plan and float32 derivatives, by default and
+    under jax_enable_x64 with a float64 lesion."""
+    params, lesion = POINTS[0]
+    for p in (plan(params, lesion), plan(params, np.asarray(lesion, np.float64))):
+        assert p.lesion.dtype == p.incision.dtype == p.depth.dtype == jnp.float32
+    assert all(d.dtype == jnp.float32 for d in S.jacobians(params, lesion).values())
+    with jax.enable_x64(True):
+        p = plan(params, np.asarray(lesion, np.float64))
+        assert p.lesion.dtype == p.incision.dtype == p.depth.dtype == jnp.float32
+        assert all(d.dtype == jnp.float32
+                   for d in S.jacobians(params, np.asarray(lesion, np.float64)).values())

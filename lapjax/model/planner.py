@@ -1,4 +1,4 @@
-"""Preoperative planner of the laparoscope arm (paper §3.3–3.6, docs/MODEL.md §1–5).
+"""Preoperative planner of the laparoscope arm (paper Sects. 3.3-3.6, docs/MODEL.md sections 1-5).
 
 Given a patient (pneumoperitoneum ellipsoid), a lesion ``P_l`` with its target-plane
 normal **a**, the remote-centre inclination α, the 3-R positioning mechanism's links
@@ -10,53 +10,9 @@ abdominal wall, the laparoscope axis, the angle β to **a**, the insertion depth
 placeholders, never NaN. User input is checked at the Python boundary by
 :func:`validate`, which raises :class:`lapjax.errors.InputError`.
 
-Ambiguities of the paper and how they are resolved here
--------------------------------------------------------
-* **Cone of candidate axes** (paper §3.4). The text says the laparoscope axes through
-  the lesion form a right circular cone with vertical axis and aperture π − 2α, i.e.
-  every axis makes the angle α with the horizontal: ``z − z_l = r tan α`` with r the
-  horizontal distance from the lesion. The paper's printed equation
-  ``(z−z_l)² = ((x−x_l)²+(y−y_l)²)/tan²α`` agrees with this only at α = 45°; we follow
-  the aperture (stated twice in the text), so the cone slope is ``k = tan α``.
-* **Candidate curve.** Parametrised by the azimuth θ around the lesion,
-  ``(x_l + r cos θ, y_l + r sin θ, z_l + k r)``; substituted in the ellipsoid this is a
-  quadratic in r whose positive root is taken in closed form (no root finding). Only
-  points with ``|P_i − P_l| = r √(1+k²) ≤ d7_max`` are candidates.
-* **Ellipse fit** (paper's six points). m1, m2 are where the plane y = y_l cuts the curve
-  (θ = 0, π), m3, m4 where x = x_l does (θ = π/2, 3π/2); the axis-aligned ellipse
-  ``p1 x² + p2 y² + p3 x + p4 y = 1`` (coordinates relative to the lesion, so the
-  constant term cannot vanish) is solved from them as a 4×4 linear system. m5, m6 are
-  where the plane z = z5 cuts the curve, i.e. r(θ) = (z5 − z_l)/k: the two crossings are
-  bracketed on a fixed θ grid and refined by fixed-count bisection (jittable). The
-  verification residuals are the algebraic residuals ``(x−x_c)²/a_c² + (y−y_c)²/b_c² − 1``
-  at m5 and m6. ``curve="exact"`` (default) plans on the exact curve, ``curve="ellipse"``
-  on the fitted ellipse (the ellipse point along the same azimuth, lifted onto the cone
-  because the remote centre fixes the inclination α; it lies off the wall by the fit
-  error, which the verification residuals measure).
-* **Crank condition** (paper Eqs. 8–10). With o4 held, o1-o2-o3-o4 is a four-bar with
-  ground l = |o1 o4|; o3o4 turns fully iff the dyad (a2, a3) closes for every crank
-  angle, i.e. ``|a2 − a3| ≤ |o1 o3| ≤ a2 + a3`` while ``|o1 o3|`` sweeps
-  ``[|l − a4|, l + a4]``: ``l + a4 ≤ a2 + a3`` and ``|l − a4| ≥ |a2 − a3|``. This is the
-  Grashof crank condition; for a2 = a3 (the paper) it is exactly the union of the
-  paper's three cases, ``0 < l ≤ a2 + a3 − a4``.
-* **Base range** (paper Eq. 11): the fitted ellipse grown by l_max on both semi-axes,
-  intersected with the room's free area ``x > x_min`` (paper: x_min = a_p).
-* **Optimum incision** (paper §3.6). Admissible candidates: within the insertion range
-  and with the crank condition true for ``l = |proj(P_i) − P_b|`` (the paper's "within
-  l_max of the base" in general form). β is the angle between the laparoscope line and
-  the lesion-plane normal, ``β = arccos |axis · a|`` ∈ [0, π/2] (a line has no sign).
-  Among admissible candidates the minimum β is taken; **tie-break**: every admissible
-  sample within 1e-4 rad of the minimum ties, and the one chosen is the tie sample
-  nearest (in azimuth) to the circular mean of the tie set — for a single arc, its
-  middle (for an even count, the lower-azimuth one of the two middle samples). If the tie set is the whole circle (no mean direction), the candidate nearest
-  the base is taken. With the default vertical normal and a fixed α every candidate has
-  β = π/2 − α, so the plan is the middle of the admissible arc.
-* **Distance principle** (paper §3.3): a candidate must satisfy
-  ``d_min ≤ |P_i − P_l| ≤ d7_max``: the insertion joint's range bounds the depth from
-  above, and the laparoscope tip, which must stay inside the body at the viewing
-  distance d ≥ d_min = 0.075 m from the lesion, bounds it from below.
-
-Reason codes (priority order, first failing wins): see :class:`Reason`.
+How each ambiguity of the paper is resolved (the cone, the candidate curve, the ellipse
+fit, the crank condition, the base range, the optimum incision and its tie-break, the
+distance principle): docs/MODEL.md, "The planner in detail".  Reason codes: :class:`Reason`.
 """
 
 from __future__ import annotations
@@ -96,7 +52,7 @@ class PlannerParams:
     alpha: laparoscope inclination fixed by the remote-centre mechanism, in (0, π/2).
     a2, a3, a4: link lengths o1o2, o2o3, o3o4 of the 3-R positioning mechanism.
     d7_max: insertion (prismatic) joint range.  d_min: smallest laparoscope-to-target
-    distance (paper §3.3: d ∈ [0.075, 0.150] m); the tip must stay inside the body, so an
+    distance (paper Sect. 3.3: d ∈ [0.075, 0.150] m); the tip must stay inside the body, so an
     incision closer to the lesion than d_min is not a candidate.
     normal: lesion target-plane normal **a** (normalised inside :func:`plan`).
     base_xy, base_z: base position P_b (z_b is set by the room; it enters no planning
@@ -124,7 +80,7 @@ class PlannerParams:
 
     @classmethod
     def paper(cls) -> "PlannerParams":
-        """The paper's worked example (docs/MODEL.md §5), converted to metres."""
+        """The paper's worked example (docs/MODEL.md, section 5), converted to metres."""
         return cls.create()
 
     @classmethod
@@ -230,17 +186,26 @@ def candidate_curve(params: PlannerParams, lesion, n: int = 720):
     """The whole candidate curve on ``n`` azimuths: ``(theta (n,), points (n,3), in_range (n,))``.
 
     ``in_range`` marks points with insertion depth ≤ d7_max (the candidate incisions).
+    Computed in :func:`float_dtype` of ``params``.
     """
-    lesion = jnp.asarray(lesion, jnp.float32)
-    c_p = solve_c_p(params.a_p, params.b_p, params.h, params.gas_volume)
-    theta = _azimuths(n)
+    dtype = float_dtype(params)
+    lesion = jnp.asarray(lesion, dtype)
+    c_p = solve_c_p(params.a_p, params.b_p, params.h, params.gas_volume).astype(dtype)
+    theta = _azimuths(n, dtype)
     pts = jax.vmap(lambda t: curve_point(params, c_p, lesion, t))(theta)
     depth = jnp.linalg.norm(pts - lesion, axis=-1)
     return theta, pts, depth <= params.d7_max
 
 
-def _azimuths(n: int):
-    return jnp.arange(n, dtype=jnp.float32) * (2.0 * jnp.pi / n)
+def _azimuths(n: int, dtype=jnp.float32):
+    return jnp.arange(n, dtype=dtype) * (2.0 * jnp.pi / n)
+
+
+def float_dtype(params: PlannerParams):
+    """Floating dtype the plan is computed in: the parameters' promoted dtype, at least
+    float32 (float32 for :meth:`PlannerParams.create`, float64 for float64 fields under
+    ``jax_enable_x64``)."""
+    return jnp.result_type(jnp.float32, *jax.tree.leaves(params))
 
 
 # ----------------------------------------------------------------------------- ellipse fit
@@ -285,7 +250,7 @@ def _z5_crossings(params: PlannerParams, c_p, lesion):
     """Azimuths (2,) where the curve crosses z = z5, and whether both exist."""
     k = cone_slope(params.alpha)
     r5 = (params.z5 - lesion[2]) / k
-    theta = _azimuths(_GRID_M56)
+    theta = _azimuths(_GRID_M56, r5.dtype)
     g = lambda t: curve_radius(params, c_p, lesion, t) - r5  # noqa: E731
     gv = jax.vmap(g)(theta)
     gn = jnp.roll(gv, -1)
@@ -366,20 +331,22 @@ def _ellipse_ray(ellipse, origin, theta):
 
 
 def plan(params: PlannerParams, lesion, *, n_azimuth: int = 720, curve: str = "exact") -> Plan:
-    """Optimum incision and entry angle for one lesion ``(3,)`` (paper §3.6).
+    """Optimum incision and entry angle for one lesion ``(3,)`` (paper Sect. 3.6).
 
     ``n_azimuth`` (static) samples the candidate curve; ``curve`` (static) is ``"exact"``
     or ``"ellipse"`` (plan on the paper's fitted projection ellipse). Pure and jittable;
-    vmap over lesions and/or params.
+    vmap over lesions and/or params. The lesion is cast to, and the plan computed in,
+    :func:`float_dtype` of ``params``.
     """
     if curve not in ("exact", "ellipse"):
         raise InputError(f"curve: got {curve!r}, allowed 'exact' or 'ellipse'")
-    lesion = jnp.asarray(lesion, jnp.float32)
-    c_p = solve_c_p(params.a_p, params.b_p, params.h, params.gas_volume)
+    dtype = float_dtype(params)
+    lesion = jnp.asarray(lesion, dtype)
+    c_p = solve_c_p(params.a_p, params.b_p, params.h, params.gas_volume).astype(dtype)
     lesion_inside = inside_abdomen(params.a_p, params.b_p, c_p, lesion)
 
     # six points and the paper's ellipse fit
-    theta4 = jnp.array([0.0, jnp.pi, 0.5 * jnp.pi, 1.5 * jnp.pi], jnp.float32)
+    theta4 = jnp.array([0.0, jnp.pi, 0.5 * jnp.pi, 1.5 * jnp.pi], dtype)
     theta56, verify_ok = _z5_crossings(params, c_p, lesion)
     pts6 = jax.vmap(lambda t: curve_point(params, c_p, lesion, t))(jnp.concatenate([theta4, theta56]))
     ellipse, fit_ok = fit_ellipse(pts6[:4, :2], lesion[:2])
@@ -389,7 +356,7 @@ def plan(params: PlannerParams, lesion, *, n_azimuth: int = 720, curve: str = "e
     base_ok = in_base_range(params, ellipse, lmax, params.base_xy) & fit_ok & (footprint > 1.0)
 
     # candidate incisions on the azimuth grid
-    theta = _azimuths(n_azimuth)
+    theta = _azimuths(n_azimuth, dtype)
     if curve == "exact":
         pts = jax.vmap(lambda t: curve_point(params, c_p, lesion, t))(theta)
     else:
@@ -435,7 +402,7 @@ def plan(params: PlannerParams, lesion, *, n_azimuth: int = 720, curve: str = "e
         [Reason.LESION_OUTSIDE, Reason.BASE_OUTSIDE_RANGE, Reason.OUT_OF_INSERTION_RANGE, Reason.OUT_OF_BASE_REACH],
         Reason.OK,
     ).astype(jnp.int32)
-    safe_axis = jnp.where(depth[i] > 0, axis[i], jnp.array([0.0, 0.0, -1.0], jnp.float32))
+    safe_axis = jnp.where(depth[i] > 0, axis[i], jnp.array([0.0, 0.0, -1.0], dtype))
     return Plan(
         lesion=lesion,
         incision=pts[i],
@@ -547,9 +514,9 @@ def plan_many(params: PlannerParams, lesions, *, chunk: int = 4096, n_azimuth: i
     ``vmap`` and loops over the chunks with ``lax.map`` (the last chunk padded with a
     copy of the first lesion and the padding dropped), so the working set stays the
     size of one chunk.  Same results as ``vmap(plan)`` (it is the same function per
-    lesion); jittable.
+    lesion); jittable. The lesions are cast to :func:`float_dtype` of ``params``.
     """
-    lesions = jnp.asarray(lesions, jnp.float32)
+    lesions = jnp.asarray(lesions, float_dtype(params))
     n = lesions.shape[0]
     if n <= chunk:
         return jax.vmap(lambda l: plan(params, l, n_azimuth=n_azimuth, curve=curve))(lesions)

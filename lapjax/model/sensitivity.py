@@ -1,25 +1,18 @@
 """Planning by gradient: derivatives of the plan, and the arm's base placed for a cohort.
 
-The planner is pure JAX, so the plan's continuous outputs can be differentiated with
-respect to the patient (gas volume, a_p, b_p, h) and the lesion position.  The chosen
-incision is one azimuth sample of the candidate curve (:func:`lapjax.model.planner.plan`);
-away from the points where that choice switches, the derivative is the curve point's at
-the chosen azimuth, which ``jax.jacfwd`` gives.  tests/test_sensitivity.py checks it
-against central finite differences of the float64 reference planner
-(:mod:`lapjax.model.reference`).
-
-Quantities (:data:`QUANTITIES`): the incision ``P_i`` (x, y, z), the entry angle β, the
-insertion depth ``|P_i − P_l|`` and the feasibility margin of the plan
-(:func:`margin`: the smallest slack of the insertion range and of the crank condition at
-the chosen incision, in metres; negative = violated).
+The planner is pure JAX, so the plan's continuous outputs (:data:`QUANTITIES`: the
+incision ``P_i``, the entry angle β, the insertion depth and the feasibility
+:func:`margin`) can be differentiated with respect to the patient (gas volume, a_p, b_p,
+h) and the lesion position.  The chosen incision is one azimuth sample of the candidate
+curve (:func:`lapjax.model.planner.plan`); away from the points where that choice switches,
+the derivative is the curve point's at the chosen azimuth, which ``jax.jacfwd`` gives.
+tests/test_sensitivity.py checks it against central finite differences of the float64
+reference planner (:mod:`lapjax.model.reference`).
 
 Base placement for a cohort (:func:`sample_cohort`, :func:`objective`,
-:func:`optimise_base`, :func:`grid_search`): a smooth stand-in for "the fraction of the
-cohort the base can serve" -- per patient and lesion the best slack over all candidate
-incisions (:func:`best_slack`, a soft maximum over the azimuth samples, including the
-room's free area ``x > x_min`` and staying outside the patient's footprint), passed
-through a sigmoid -- is maximised by gradient ascent (optax Adam) over ``base_xy``; the
-exact feasible fraction (``plan(...).feasible``) is what is reported.
+:func:`optimise_base`, :func:`grid_search`): a smooth stand-in for the fraction of the
+cohort the base can serve is maximised by gradient ascent over ``base_xy``, and the exact
+feasible fraction is reported.  Both in full: docs/CONTRACTS.md, "Sensitivities".
 """
 
 from __future__ import annotations
@@ -32,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from lapjax.model.abdomen import inside_abdomen, solve_c_p
-from lapjax.model.planner import PlannerParams, _azimuths, curve_point, plan
+from lapjax.model.planner import PlannerParams, _azimuths, curve_point, float_dtype, plan
 
 QUANTITIES = ("incision_x", "incision_y", "incision_z", "beta", "depth", "margin")
 #: the patient parameters differentiated (PlannerParams fields)
@@ -59,8 +52,9 @@ def margin(params: PlannerParams, incision, lesion):
 
 
 def outputs(params: PlannerParams, lesion, n_azimuth: int = 720):
-    """The plan's continuous outputs, in :data:`QUANTITIES` order, shape (6,)."""
-    lesion = jnp.asarray(lesion, jnp.float32)
+    """The plan's continuous outputs, in :data:`QUANTITIES` order, shape (6,), in
+    :func:`~lapjax.model.planner.float_dtype` of ``params``."""
+    lesion = jnp.asarray(lesion, float_dtype(params))
     p = plan(params, lesion, n_azimuth=n_azimuth)
     return jnp.concatenate([p.incision, p.beta[None], p.depth[None],
                             margin(params, p.incision, lesion)[None]])
@@ -71,8 +65,9 @@ INPUTS = PATIENT + ("lesion_x", "lesion_y", "lesion_z")
 
 def jacobians(params: PlannerParams, lesion, n_azimuth: int = 720) -> dict:
     """``{input: (6,) derivative of outputs}`` for each of :data:`INPUTS` (the patient's
-    :data:`PATIENT` fields and the lesion's x, y, z; forward mode, one jitted program)."""
-    d = _jacobians(params, jnp.asarray(lesion, jnp.float32), n_azimuth)
+    :data:`PATIENT` fields and the lesion's x, y, z; forward mode, one jitted program;
+    in :func:`~lapjax.model.planner.float_dtype` of ``params``)."""
+    d = _jacobians(params, jnp.asarray(lesion, float_dtype(params)), n_azimuth)
     return dict(zip(INPUTS, d))
 
 
