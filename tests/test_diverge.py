@@ -93,6 +93,22 @@ def test_a_diverged_run_stays_frozen(runs):
     assert healthy[0] < healthy[1]  # the healthy runs went on
 
 
+def test_a_frozen_buffer_holds_nothing_of_the_diverging_iteration(runs):
+    """The checkpoint of a diverged run is its state before the diverging iteration: its
+    ring buffer has exactly the rows of its env steps until then, and the rows that the
+    diverging iteration would have written are still empty."""
+    root, _, (mixed, _) = runs
+    state = rundir.load_run(root / "mixed", 2)[-1]
+    n_env = TINY["num_envs"]
+    for r in (2, 3):
+        buf = jax.tree.map(lambda x: np.asarray(x[r]), state.buffer)
+        steps = mixed["runs"][r]["env_steps"]
+        assert steps < TINY["buffer_size"]  # no wrap-around in this budget
+        assert int(buf.insert_position) == int(buf.sample_position) == steps
+        assert np.all(buf.data[steps:steps + n_env] == 0)
+        assert np.any(buf.data[steps - n_env:steps] != 0)
+
+
 def test_resume_keeps_the_diverged_run_frozen(runs, tmp_path):
     root, _, (mixed, _) = runs
     out = tmp_path / "resumed"
@@ -143,3 +159,24 @@ def test_sweep_records_and_report_censors(tmp_path, capsys):
     assert good["diverged"] == []
     table = sweep_report.format_table(res)
     assert table.count("diverged: critic_lr=") == 2
+
+
+def test_fail_on_diverge_names_the_new_divergence_not_a_known_one():
+    """On a resume, a run that diverged in an earlier chunk stays frozen (its outputs say
+    so all chunk long); when another run diverges, the error names that one."""
+    from lapjax.train.program import ChunkOut
+
+    iters, n_env = 10, 4
+    frozen = np.zeros((3, iters), bool)
+    frozen[0, :] = True  # run 0: frozen since an earlier chunk
+    frozen[2, 6:] = True  # run 2: diverges at iteration 6 of this chunk
+    loss = np.where(frozen, np.nan, 1.0).astype(np.float32)
+    z = np.zeros((3, iters, n_env))
+    out = ChunkOut(done=z.astype(bool), ep_return=z, ep_steps=z, success=z.astype(bool),
+                   critic_loss=loss, actor_loss=loss, q=loss, epsilon=loss, frozen=frozen)
+    runs = [{"run": r, "grid": 0, "seed": 100 + r} for r in range(3)]
+    known = {0: {"env_step": 40, "iteration": 9, "loss": "critic"}}
+    with pytest.raises(driver.NonFiniteLoss, match=r"env step 108 \(iteration 26\) of seed 102 \(run 2"):
+        driver.check_finite(out, runs, 20, n_env, known)
+    calm = out._replace(frozen=frozen & (np.arange(3) == 0)[:, None])
+    driver.check_finite(calm, runs, 20, n_env, known)  # nothing new: no error

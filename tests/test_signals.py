@@ -31,12 +31,16 @@ def uninterrupted(tmp_path_factory):
     return settings, full, driver.run_training(settings, {}, full, progress=False, plot=False)
 
 
-def _signal_after_first_checkpoint(argv, out, signum, env, delay=0.0):
+def _signal_after_first_checkpoint(argv, out, signum, env, delay=0.0, after_step=0):
+    """Start ``argv``; send ``signum`` once checkpoint ``after_step`` (or a later one) is
+    final.  A checkpoint ``k >= 1`` on disk means the save call of ``k - 1`` returned
+    (chunks run in sequence), whatever the machine's load."""
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=env)
     deadline = time.time() + 300
     while time.time() < deadline and proc.poll() is None:
-        if _finished_steps(out):
+        steps = _finished_steps(out)
+        if steps and steps[-1] >= after_step:
             time.sleep(delay)
             proc.send_signal(signum)
             break
@@ -108,18 +112,51 @@ def test_sigkilled_process_resumes_bitwise(tmp_path, uninterrupted):
 def test_sigterm_past_its_grace_keeps_the_last_checkpoint(tmp_path, uninterrupted):
     """A grace period of 0 s: the process does not wait for the chunk in flight (or the
     checkpoint being written) but exits 143 at once, naming the checkpoint it keeps; the
-    resume loses nothing that checkpoint holds."""
+    resume loses nothing that checkpoint holds.  The signal waits for the second
+    checkpoint on disk, so the first save has returned: no timing assumption."""
     import re
 
     settings, full, summary = uninterrupted
     out = tmp_path / "stopped"
     rc, err = _signal_after_first_checkpoint(_cli_args(settings, out), out, signal.SIGTERM,
-                                             _env(LAPJAX_TERM_GRACE_S="0"),
-                                             delay=0.1)  # past the save call's return
+                                             _env(LAPJAX_TERM_GRACE_S="0"), after_step=1)
     assert rc == 143, err[-2000:]
     assert "Traceback" not in err
     kept = re.search(r"did not finish within 0 s .*the last checkpoint \(env step (\d+) per run\)",
                      err)
     assert kept, err[-2000:]
-    assert int(kept.group(1)) % 160 == 0 and 160 <= int(kept.group(1)) < 160 * N_CHUNKS
+    assert int(kept.group(1)) % 160 == 0 and 320 <= int(kept.group(1)) < 160 * N_CHUNKS
     _resume_equals(settings, out, full, summary, _env())
+
+
+FINISH_SCRIPT = """
+import os, signal, sys, time
+sys.path.insert(0, {tests!r})
+from lapjax.runs import driver
+from test_checkpoint import _settings
+
+finish = driver._finish
+def slow_finish(*a, **kw):  # SIGTERM arrives after the last checkpoint, during _finish
+    os.kill(os.getpid(), signal.SIGTERM)
+    time.sleep(1.5)  # longer than the grace period
+    return finish(*a, **kw)
+driver._finish = slow_finish
+summary = driver.run_training(_settings(total_steps=320, eval_every=320), {{}}, {out!r},
+                              progress=False, plot=False)
+print("finished", summary["n_runs"])
+"""
+
+
+def test_sigterm_after_the_last_checkpoint_lets_the_run_finish(tmp_path):
+    """Once the last chunk's checkpoint is written, a SIGTERM's grace timer no longer
+    ends the process: summary.json is written and the exit code is 0."""
+    import sys
+    from pathlib import Path
+
+    out = tmp_path / "run"
+    script = FINISH_SCRIPT.format(tests=str(Path(__file__).parent), out=str(out))
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=600, env=_env(LAPJAX_TERM_GRACE_S="0.3"))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "finished" in proc.stdout and "did not finish" not in proc.stderr
+    assert json.loads((out / "summary.json").read_text())["n_runs"] >= 1

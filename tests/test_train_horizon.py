@@ -52,6 +52,18 @@ def test_training_episodes_end_at_the_training_limit(trained):
                                       np.diff(np.concatenate([[-1], ends])))
 
 
+def test_metrics_rows_count_a_failure_at_the_training_limit(trained):
+    """metrics.csv's ``steps_to_target`` of a failed training episode is the training
+    step limit (``train_episode_length``), not the evaluation horizon."""
+    from lapjax.runs.driver import episode_rows
+
+    s, env, tr, hp, state, out = trained
+    batched = jax.tree.map(lambda x: None if x is None else np.asarray(x)[None], out)
+    rows = episode_rows(batched, [{"run": 0, "seed": 0}], 0, s["num_envs"], [0])
+    failed = [r[5] for r in rows if r[6] == 0]
+    assert failed and set(failed) == {TRAIN_LEN} != {s["episode_length"]}
+
+
 def test_evaluation_runs_the_full_horizon(trained):
     """The program's evaluation of the trained actor equals evaluate_policy on a separate
     600-step LaparoscopeEnv; the 12-step env would cut every episode at 12."""

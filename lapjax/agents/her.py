@@ -2,29 +2,14 @@
 
 The positioning task is goal-conditioned: the goal is the projected pair (incision P_i,
 lesion P_l), and success and reward are functions of where the fixed point and the tip
-*are* (P_f, P_e) against it.  A transition that missed its goal is therefore also a
-correct transition for a goal the mechanism did reach later in the same episode.  With
-probability ``her_ratio`` a sampled transition gets such a goal, and its observation,
-reward and termination are *recomputed by the env* for it
-(``env.goal_transition``: the descriptor and ``env.step_fn`` on the stored mechanism state
-with the task's goal replaced), so no reward formula is written twice.
-
-Storage (why not the generic ring buffer): "future" needs each transition's episode,
-in time order.  All ``num_envs`` envs of a run step together, so the buffer is time-major,
-``(capacity // num_envs, num_envs, row)``; one iteration writes one slot of every env.
-Every slot carries its env's episode id (a per-env counter advanced on ``done``), so the
-rest of a transition's episode is the run of following slots with the same id (at most
-``window`` = the episode length of them).  The buffer keeps at least ``2 * window + 1``
-slots per env, so wrapping around the ring can never alias an older slot with the same
-id.  A stored row is the pre-step mechanism state (joints, step counter, hold count and
-the episode's task), the behaviour action, and the achieved goal after the step; no
-observation is stored, both the original and the relabeled one are recomputed.
-
-Sampling (all inside jit, uniform with replacement like :class:`~lapjax.agents.replay.RingBuffer`):
-a filled slot and an env uniformly; ``c`` = how many later slots of the same episode are
-stored; the new goal is the achieved goal of the transition itself or of one of those
-``c`` later ones, uniformly (Andrychowicz et al.'s ``t' ~ U{t, ..., T}``, restricted to
-what is stored: an episode still running relabels with what it reached so far).
+*are* (P_f, P_e) against it, so a transition that missed its goal is also a correct
+transition for a goal the mechanism reached later in the same episode.  With probability
+``her_ratio`` a sampled transition gets such a goal, and its observation, reward and
+termination are *recomputed by the env* for it (``env.goal_transition``), so no reward
+formula is written twice.  The buffer is time-major, ``(capacity // num_envs, num_envs,
+row)``, every slot tagged with its env's episode id; sampling is uniform with replacement.
+How the storage keeps each episode in order and how the new goal is drawn:
+docs/MODEL.md, "Hindsight relabeling in detail".
 """
 
 from __future__ import annotations
@@ -116,6 +101,19 @@ class HERReplay:
             pos=(p + step) % self.slots,
             filled=jnp.minimum(state.filled + step, self.slots))
 
+    def revert(self, old: HERState, new: HERState, now: Array) -> HERState:
+        """``old`` where ``now`` (a bool scalar, may be traced), else ``new``, for a
+        ``new`` that is ``old`` plus one :meth:`insert`: the written slot and the
+        counters are selected, not the whole storage."""
+        p = old.pos
+        sel = lambda a, b: jnp.where(now, a, b)  # noqa: E731
+        return new.replace(
+            data=new.data.at[p].set(sel(old.data[p], new.data[p])),
+            achieved=new.achieved.at[p].set(sel(old.achieved[p], new.achieved[p])),
+            ep_id=new.ep_id.at[p].set(sel(old.ep_id[p], new.ep_id[p])),
+            ep_count=sel(old.ep_count, new.ep_count), pos=sel(old.pos, new.pos),
+            filled=sel(old.filled, new.filled), key=sel(old.key, new.key))
+
     def sample(self, state: HERState, her_ratio: Array) -> tuple[HERState, HERSample]:
         key, k_slot, k_env, k_off, k_rel = jax.random.split(state.key, 5)
         b = self.batch_size
@@ -138,7 +136,7 @@ class HERReplay:
         the ring holds more than twice that), so ``ep_id[slot + j] == own`` holds exactly
         for ``j = 1 .. later``: a binary search finds ``later`` with ``ceil(log2(window +
         1))`` gathers per row instead of counting the matches over the whole window (the
-        same number, 5.6x faster: docs/results/cheap_learning.md)."""
+        same number, faster: measured in docs/results/cheap_learning/01_profile.md)."""
         lo = jnp.zeros_like(slot)
         for k in reversed(range(max(1, int(self.window).bit_length()))):
             cand = lo + (1 << k)

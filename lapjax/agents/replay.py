@@ -61,6 +61,18 @@ class RingBuffer:
             sample_position=jnp.minimum(state.sample_position + added, cap),
         )
 
+    def revert(self, old: ReplayBufferState, new: ReplayBufferState, now, rows: int):
+        """``old`` where ``now`` (a bool scalar, may be traced), else ``new``, for a
+        ``new`` that is ``old`` plus one insert of ``rows`` rows: only those rows and
+        the positions are selected, not the whole storage."""
+        idx = (old.insert_position + jnp.arange(rows)) % self._data_shape[0]
+        sel = lambda a, b: jnp.where(now, a, b)  # noqa: E731
+        return new.replace(
+            data=new.data.at[idx].set(sel(old.data[idx], new.data[idx])),
+            insert_position=sel(old.insert_position, new.insert_position),
+            sample_position=sel(old.sample_position, new.sample_position),
+            key=sel(old.key, new.key))
+
     def sample_internal(self, state: ReplayBufferState):
         key, k = jax.random.split(state.key)
         idx = jax.random.randint(

@@ -46,6 +46,7 @@ from lapjax.runs.rundir import (
     fmt,
     read_run_record,
     truncate_csv,
+    write_atomic,
 )
 
 
@@ -58,7 +59,8 @@ def episode_rows(out: ChunkOut, runs: list[dict], start_iter: int, num_envs: int
     """metrics.csv rows of the episodes that ended in a chunk, in (iteration, env) order.
 
     ``steps_to_target`` is the episode's length: the step of completion when
-    ``success`` is 1, the step limit (600) otherwise -- the paper's Fig. 15/17 quantity.
+    ``success`` is 1, otherwise the training step limit (``train_episode_length``, or
+    ``episode_length`` when that is 0) -- the paper's Fig. 15/17 quantity.
     """
     import numpy as np
 
@@ -109,9 +111,11 @@ def divergence_text(run: dict, d: dict) -> str:
             f"{run['seed']} (run {run['run']}{', ' + str(grid) if grid else ''})")
 
 
-def check_finite(out: ChunkOut, runs: list[dict], start_iter: int, num_envs: int) -> None:
-    """Raise :class:`NonFiniteLoss` naming the first run that diverged in the chunk."""
-    found = divergences(out, runs, start_iter, num_envs)
+def check_finite(out: ChunkOut, runs: list[dict], start_iter: int, num_envs: int,
+                 known=()) -> None:
+    """Raise :class:`NonFiniteLoss` naming the first run that diverged in the chunk; the
+    run indices in ``known`` (diverged in an earlier chunk, still frozen) are not news."""
+    found = divergences(out, runs, start_iter, num_envs, known)
     if found:
         r = min(found, key=lambda k: (found[k]["iteration"], k))
         raise NonFiniteLoss(f"{divergence_text(runs[r], found[r])}; training stopped, the "
@@ -160,7 +164,7 @@ class _DeferredStop:
         import socket
         import threading
 
-        self.flag = {"stop": False, "signal": None, "saved_env_steps": None}
+        self.flag = {"stop": False, "signal": None, "saved_env_steps": None, "finished": False}
         self.old, self._sock = {}, None
         if threading.current_thread() is not threading.main_thread():
             return self.flag
@@ -244,8 +248,8 @@ class _DeferredStop:
         import os
         import sys
 
-        if self._done.is_set():
-            return
+        if self._done.is_set() or self.flag.get("finished"):  # the last checkpoint is
+            return  # written: the run ends as it would have, the grace no longer applies
         print(f"lapjax: SIGTERM: the chunk in flight did not finish within {grace:g} s "
               f"({TERM_GRACE_ENV}); exiting: {self._lost()}; rerun the same command with "
               "--resume (train) or as it was (sweep) to continue", file=sys.stderr, flush=True)
@@ -519,7 +523,7 @@ def _one_chunk(plan: _Plan, prog: _Tally, state, hp, c: int, fail_on_diverge: bo
     out = to_host(out, plan.n_runs)
     found = divergences(out, runs, start_iter, n_env, prog.diverged)
     if found and (fail_on_diverge or plan.n_runs == 1):
-        check_finite(out, runs, start_iter, n_env)
+        check_finite(out, runs, start_iter, n_env, prog.diverged)
     for r in sorted(found):  # frozen by the program from that iteration; the rest go on
         prog.diverged[r] = found[r]
         if plan.writer:
@@ -602,7 +606,7 @@ def _finish(plan: _Plan, prog: _Tally, state, plot: bool) -> dict:
                             "where every run reached stop_at_success"
                             + (" and stop_at_ratio" if ratio_at > 0 else ""))
     if plan.writer:
-        (plan.out / "summary.json").write_text(jsonout.dumps(summary, indent=1))
+        write_atomic(plan.out / "summary.json", jsonout.dumps(summary, indent=1))
         if plot:
             from lapjax.report.curves import plot_run
 
@@ -635,7 +639,9 @@ def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progr
         tracker.start(plan.record, resume_env_steps=saved if resume else None)
     if prog.first_chunk > 0:  # resumed: the checkpoint a SIGTERM's grace period would keep
         stop["saved_env_steps"] = saved
-    bar = Progress(plan.bud.env_steps, saved, f"train x{plan.n_runs}", progress and plan.writer)
+    # the chunk info's env steps are summed over the runs: so are the bar's total and start
+    bar = Progress(plan.bud.env_steps * plan.n_runs, saved * plan.n_runs, f"train x{plan.n_runs}",
+                   progress and plan.writer)
     last = plan.bud.n_chunks - 1
     with bar:
         for c in range(prog.first_chunk, last + 1):
@@ -648,6 +654,8 @@ def _train_locked(settings: dict, grid: dict | None, out, *, resume: bool, progr
             wall = prog.wall_before + (time.time() - prog.t_start)
             ckpt.save(plan.out, c, state, prog.meta(plan, c, wall))
             stop["saved_env_steps"] = env_steps = plan.env_steps_after(c + 1)
+            if c == last or prog.stopped:
+                stop["finished"] = True  # a SIGTERM from here on lets _finish end the run
             if tracker is not None and plan.writer:
                 tracker.log_chunk(env_steps, rows, erows, chunk_out)
             bar.chunk(info)

@@ -56,6 +56,17 @@ def fmt(v) -> str:
     return str(v)
 
 
+def write_atomic(path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and a rename: a reader (or a
+    process killed mid-write) sees the old file or the new one, never half of one."""
+    from pathlib import Path
+
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
 def truncate_csv(path, n_rows: int, header: list[str]) -> None:
     """Keep the header and the first ``n_rows`` rows of a CSV (rows a killed process
     wrote after its last checkpoint go); raises if fewer rows are there."""

@@ -4,53 +4,15 @@ Nothing here touches files, prints or knows about devices: the host driver
 (:mod:`lapjax.runs.driver`) places the arrays, runs the chunks and writes the run directory
 (:mod:`lapjax.runs.rundir`).  This module also turns a flat *setting* (:mod:`lapjax.train.presets`)
 into the static ``TrainConfig``, the batched ``HParams`` and the exact ``Budget``, and
-caches the jitted vmapped programs per static choice.
-
-PureJaxRL's closure-over-config pattern.  ``TrainConfig`` holds the static (structural)
-choices; ``HParams`` holds every numeric hyperparameter as an array leaf (rejax style),
-including the environment's ``EnvParams`` (reward weights, ...), so
-``jax.jit(jax.vmap(chunk, in_axes=(0, 0, None)))`` trains a whole batch of seeds *and*
+caches the jitted vmapped programs per static choice.  ``TrainConfig`` holds the static
+choices and ``HParams`` every numeric hyperparameter as an array leaf, so
+``jax.jit(jax.vmap(chunk, in_axes=(0, 0, None)))`` trains a batch of seeds *and*
 hyperparameter settings as one compiled program.
 
-One *iteration* of a chunk: every one of the ``num_envs`` parallel envs of a run takes one
-step with the behaviour policy, the ``num_envs`` transitions go into the replay buffer,
-and -- every ``update_every`` iterations once ``warmup_steps`` env steps were collected --
-``updates_per_iter`` gradient updates follow.  A chunk is ``chunk_iters`` iterations in
-one ``lax.scan``; it returns the per-iteration episode ends (total reward, steps, success)
-and losses, which the host driver turns into ``metrics.csv`` and the progress bar.
-
-Termination vs truncation: the env does not auto-reset; this loop stores the transition
-with the env's own terminal observation and ``discount_mask = 1 - (done and not
-truncation)``, i.e. it bootstraps through the 600-step limit and not through a completed
-task, and only then resets the finished envs (a fresh lesion from a fresh key).
-
-Warm-up and update schedule depend only on the (unbatched) iteration index, so they are
-real ``lax.cond`` branches, not vmapped selects: skipped updates cost nothing.
-
-Episode counter for the epsilon schedule: episodes completed by all envs of a run.
-
-Schedules over the run: ``progress = i / (horizon - 1)`` of the (unbatched) iteration
-index, ``horizon = HParams.horizon`` the run's whole budget in iterations (data, not part
-of the compiled program, so a program cached for one budget schedules another correctly),
-scales both learning rates by ``cosine_scale(progress, lr_final)`` and the Gaussian
-/ OU exploration std by ``linear_scale(progress, noise_final)``, and raises the discount
-of the updates to ``gamma_t = gamma + (1 - gamma) (1 - gamma_gap_final) progress`` (its
-gap ``1 - gamma`` falls linearly to ``gamma_gap_final`` of itself; the TD target and the
-n-step returns both use ``gamma_t``); the fractions are ``HParams`` leaves (1 = constant,
-the paper), so they can be swept.  With
-``exploration = "ou"`` every env carries a unit-variance AR(1) noise state
-(``TrainState.noise``), redrawn from its stationary law when its episode ends.
-
-Resets and the lesion pool (``task_pool``): a reset of LaparoscopeEnv runs the planner
-(a few hundred azimuths plus redraws of infeasible lesions), ~40x the cost of a step,
-and under ``vmap`` every env would pay it on every step.  With ``task_pool = P > 0`` a
-chunk starts by planning P fresh lesions (``env.sample_task`` from a key split off the
-run's key) and a finished env restarts on a uniformly drawn lesion of that pool with
-fresh initial joints uniform in ``[init_low, init_high]^3`` (``env.task_state``) --
-the same lesion and joint distributions as ``env.reset_fn``; lesions are reused a few
-times within one chunk and the pool is new every chunk.  ``task_pool = 0`` calls
-``env.reset_fn`` (used for envs that lack ``sample_task``/``task_state``).
-Evaluation always uses ``env.reset_fn`` on its own lesion keys.
+What one iteration of a chunk does, termination vs truncation (bootstrapped through the
+step limit, not through completion), the schedules over the run (learning rates,
+exploration noise, the rising discount) and the lesion pool (``task_pool``):
+docs/MODEL.md, "The training loop in detail".
 """
 
 from __future__ import annotations
@@ -204,14 +166,15 @@ class Trainer(NamedTuple):
 class _Replay(NamedTuple):
     """A replay buffer as the training loop uses it (ring/brax transitions, or hindsight
     episodes): ``init(key)``, ``insert(buf, state, action, next_state, terminal, frozen)``,
-    ``sample(buf, hp, update_hp) -> (buf, Transition batch)``.  ``masked``: the insert
-    writes back the rows a frozen run would overwrite, so only the buffer's pointers and
-    key need selecting (:func:`_freeze`); brax's queue has no such insert."""
+    ``sample(buf, hp, update_hp) -> (buf, Transition batch)``, and ``revert(old, new, now)``:
+    ``old`` where ``now``, for a ``new`` that is ``old`` plus this iteration's insert (the
+    ring and hindsight buffers select only the written rows and their counters; brax's
+    queue, which may roll its storage on an insert, is selected whole)."""
 
     init: Any
     insert: Any
     sample: Any
-    masked: bool
+    revert: Any
 
 
 def _hindsight_replay(cfg: TrainConfig, env) -> _Replay:
@@ -235,7 +198,7 @@ def _hindsight_replay(cfg: TrainConfig, env) -> _Replay:
             return buf, her.transitions(env, hp.env, s)
         return buf, her.nstep_transitions(env, hp.env, buffer, buf, s, cfg.n_step, upd.gamma)
 
-    return _Replay(buffer.init, insert, sample, True)
+    return _Replay(buffer.init, insert, sample, buffer.revert)
 
 
 def _transition_replay(cfg: TrainConfig, env) -> _Replay:
@@ -257,7 +220,14 @@ def _transition_replay(cfg: TrainConfig, env) -> _Replay:
     def sample(buf, hp: HParams, upd: UpdateHParams):
         return buffer.sample_internal(buf)
 
-    return _Replay(buffer.init, insert, sample, masked)
+    if masked:
+        def revert(old, new, now):
+            return buffer.revert(old, new, now, cfg.num_envs)
+    else:
+        def revert(old, new, now):
+            return jax.tree.map(lambda a, b: jnp.where(now, a, b), old, new)
+
+    return _Replay(buffer.init, insert, sample, revert)
 
 
 class _Resets(NamedTuple):
@@ -344,7 +314,7 @@ def _updates(cfg: TrainConfig, agent: DDPG, replay: _Replay):
         lr_scale = cosine_scale(progress, hp.lr_final)
         # gamma_t = 1 - (1 - gamma) * linear_scale(progress, gamma_gap_final), written as
         # gamma + ... so that it is gamma bit for bit at gamma_gap_final = 1 (1 - (1 - g)
-        # rounds for g < 0.5); the §14 screens of docs/results/cheap_learning.md ran this form
+        # rounds for g < 0.5)
         gamma = hp.update.gamma
         gamma = gamma + (1.0 - gamma) * (1.0 - hp.gamma_gap_final) * progress
         upd = hp.update.replace(actor_lr=hp.update.actor_lr * lr_scale,
@@ -375,19 +345,15 @@ def _updates(cfg: TrainConfig, agent: DDPG, replay: _Replay):
     return phase, none
 
 
-def _freeze(now: Array, old: TrainState, new: TrainState, masked: bool) -> TrainState:
+def _freeze(now: Array, old: TrainState, new: TrainState, replay: _Replay) -> TrainState:
     """``old`` where ``now`` (a run that diverged keeps its state from before this
-    iteration), else ``new``.  The agent is not selected: the update phase already kept
-    its last finite update.  Nor are the buffer's large arrays when its insert was
-    ``masked`` (:class:`_Replay`): a frozen run writes back the rows it would overwrite."""
+    iteration: the rows this iteration wrote are taken back out of its buffer), else
+    ``new``.  The agent is not selected: the update phase already kept its last finite
+    update."""
     sel = lambda a, b: jnp.where(now, a, b)  # noqa: E731
-    if masked:
-        buf = jax.tree.map(lambda a, b: b if b.ndim >= 2 else sel(a, b), old.buffer, new.buffer)
-    else:
-        buf = jax.tree.map(sel, old.buffer, new.buffer)
     rest = {f.name: jax.tree.map(sel, getattr(old, f.name), getattr(new, f.name))
             for f in dataclasses.fields(TrainState) if f.name not in ("buffer", "agent")}
-    return new.replace(buffer=buf, **rest)
+    return new.replace(buffer=replay.revert(old.buffer, new.buffer, now), **rest)
 
 
 def make_train(config: TrainConfig, env) -> Trainer:
@@ -455,7 +421,7 @@ def make_train(config: TrainConfig, env) -> Trainer:
                                critic_loss=jnp.where(frozen, nan, out.critic_loss),
                                actor_loss=jnp.where(frozen, nan, out.actor_loss),
                                q=jnp.where(frozen, nan, out.q), frozen=now)
-            return (_freeze(now, old, new, replay.masked), now), out
+            return (_freeze(now, old, new, replay), now), out
 
         (ts, _), out = jax.lax.scan(body, (ts, frozen), iters)
         return ts, out
