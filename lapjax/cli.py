@@ -7,14 +7,10 @@ module under :mod:`lapjax.commands` exposing ``add_arguments(parser)`` and
 into one line on stderr and exit code 2, never a traceback.
 
 ``--matmul-precision {default,high,highest}`` (before or after the command name) sets
-JAX's ``jax_default_matmul_precision`` before any computation; GPUs run float32 matmuls
-in TF32 unless it is ``highest`` (full float32, reproducible on one card).  Unset, JAX's
-own ``JAX_DEFAULT_MATMUL_PRECISION`` environment variable (or JAX's default) holds.
-``lapjax info``, every run's ``summary.json`` and every benchmark's JSON record it.
-
-Compiled programs persist in JAX's compilation cache (:func:`enable_compilation_cache`,
-``~/.cache/lapjax/xla`` or ``LAPJAX_COMPILATION_CACHE``; ``0`` turns it off), so a run
-that repeats an earlier one's program shapes skips most of its compile.
+JAX's ``jax_default_matmul_precision`` before any computation (GPUs run float32 matmuls
+in TF32 unless it is ``highest``); compiled programs persist in JAX's compilation cache
+(:func:`enable_compilation_cache`: ``~/.cache/lapjax/xla`` or ``LAPJAX_COMPILATION_CACHE``,
+``0`` turns it off).  Both in full: docs/CONTRACTS.md, "CLI".
 """
 
 from __future__ import annotations

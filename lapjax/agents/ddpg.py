@@ -1,39 +1,14 @@
 """DDPG (paper 4.2) with a TD3 switch: networks, losses, one update step.
 
-Notation (paper Sect. 4.2, Lillicrap et al. 2016): actor mu(s), critic Q(s, a), target
-networks mu', Q' with soft updates theta' <- tau*theta + (1 - tau)*theta' and the critic
-regressed on the Bellman target
-
-    y = r + gamma * m * Q'(s', mu'(s'))            m = 0 on true termination, else 1
-
-(bootstrapping through truncation: a step-limit end is not a terminal state).  The actor
-follows the deterministic policy gradient, i.e. minimises -mean Q(s, mu(s)).
-
-TD3 (Fujimoto et al. 2018) as a switch (``NetworkSpec.td3``): twin critics and the
-minimum of the twin targets, target-policy smoothing (clipped Gaussian noise on
-mu'(s')), and a delayed actor/target update every ``policy_delay`` critic updates.
-
-Network options follow the paper (docs/MODEL.md §7):
-
-* hidden layers ``hidden`` (paper: 900, 900, 60), ReLU; actor output tanh;
-* the action enters Q at hidden layer ``action_layer`` (0-based; paper: 2 = the 3rd);
-* ``init="paper"``: weights AND biases uniform in +-sqrt(6/(in+out)) of their layer;
-  ``init="lecun"``: LeCun-normal kernels, zero biases, final layers uniform +-3e-3
-  (the usual DDPG choice) -- offered for the tuned preset;
-* ``batch_norm``: BN on the state input, after every actor hidden layer (before ReLU) and
-  after the critic hidden layers before the action input.  Modes: the network being
-  trained uses batch statistics (train mode) in its own loss and updates its running
-  averages; acting, evaluation, target networks and the critic inside the actor loss
-  use running averages (eval mode).  Target networks carry their own running averages,
-  soft-updated with tau like the weights.
-
-``layer_norm`` (not the paper's): LayerNorm after every critic hidden layer, before its
-ReLU (Ba et al. 2016; a standard stabiliser of critics trained at a high update-to-data
-ratio, e.g. Ball et al. 2023, "RLPD").
-
-Weight decay on Q (paper: L1 0.1, L2 1e-3) is added to the critic loss as
-``l1 * sum|W| + l2 * sum W^2`` over the critic kernels (Keras' ``l1_l2`` kernel
-regulariser convention, biases and BN parameters excluded).
+Actor mu(s), critic Q(s, a), target networks mu', Q' with soft updates, the critic
+regressed on ``y = r + gamma * m * Q'(s', mu'(s'))`` (``m = 0`` on true termination, else
+1: a step-limit end is not a terminal state), the actor by the deterministic policy
+gradient.  TD3 (Fujimoto et al. 2018) is a switch (``NetworkSpec.td3``): twin critics,
+target-policy smoothing and a delayed actor update every ``policy_delay`` critic updates.
+Network options follow the paper (hidden sizes, where the action enters Q, ``init``,
+``batch_norm``, L1/L2 weight decay on Q); ``layer_norm`` on the critics is lapjax's own.
+Each option, the batch-norm modes and the weight-decay convention: docs/MODEL.md,
+"Networks and losses in detail".
 
 Everything here is a pure function of pytrees; numeric hyperparameters arrive as array
 leaves (``UpdateHParams``) so a batch of them can be vmapped.

@@ -1,22 +1,18 @@
 """``lapjax bench env``: environment steps per second, three implementations, one run.
 
-(a) ``jax``: the jitted :class:`lapjax.env.laparoscope.LaparoscopeEnv` step, vmapped over N envs
-    and iterated ``--steps`` times inside one ``lax.scan`` (N = 1, 64, 1024, 4096, 16384
-    on a CPU; 1, 64, 1024, 16384, 131072, 1048576 on an accelerator: :func:`default_sizes`);
+(a) ``jax``: the jitted :class:`lapjax.env.laparoscope.LaparoscopeEnv` step, vmapped over N
+    envs and iterated ``--steps`` times inside one ``lax.scan`` (N: :func:`default_sizes`);
 (b) ``numpy-vec``: the same step (joint update, FK, distances, hold counter,
     completion/truncation, ``paper`` reward, ``paper20`` observation) written as
     NumPy array code over the N envs, one Python iteration per step;
 (c) ``python-loop``: a per-env Python/NumPy object with a ``step(action)`` method, in
     the style of the pyglet arm tutorial the paper's env descends from, looped over
-    the envs one by one (its rate hardly depends on N, so it runs ``--loop-envs`` envs).
+    the envs one by one (``--loop-envs`` envs).
 
-All three step the same tasks (reset once by the jax env, not timed; beyond
-``RESET_MAX`` envs the first ``RESET_MAX`` planned tasks are repeated, since a planned
-reset of a million lesions at once would only measure the planner's memory) with the same fixed
-per-env actions, and the NumPy versions are checked against the jax result (max
-joint difference after the run).  Reset is not timed.  Rates are env steps per second
-(N x steps / wall time, best of ``--repeats``); ratios compare (a) with (b) at equal N
-and (a) with (c).
+All three step the same tasks with the same fixed per-env actions, the NumPy versions are
+checked against the jax result, and reset is not timed.  Rates are env steps per second
+(N x steps / wall time, best of ``--repeats``); ratios compare (a) with (b) at equal N and
+(a) with (c).  The sizes, ``RESET_MAX`` and the check: docs/CONTRACTS.md, "Benchmarks".
 """
 
 from __future__ import annotations

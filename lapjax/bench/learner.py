@@ -3,17 +3,15 @@
 For the paper network (900-900-60, BN, batch 16, 1 env per seed), the fast one (the
 ``fast`` preset's network, batch and env count) and the efficient one (128x128 LayerNorm
 critics, hindsight replay, 3-step returns, the ``efficient`` preset's ``updates_per_iter``
-updates per vector step), for several vmapped seed counts,
-in one run on one machine: compile once per (network, seeds), run one warm-up chunk,
-then time ``--iters`` iterations (every iteration: one env step of every env of every
-seed and ``updates_per_iter`` updates per seed).  Also times the two replay buffers'
-insert under vmap (the measurement behind the fast preset's ``replay = "ring"``).
-
-Seed counts (``--seeds``): 1, 8, 32 on a CPU; 1, 8, 32, 128, 512, 1024 on an
-accelerator (:func:`default_seeds`).  A case that runs out of device memory is recorded
-with its error instead of ending the benchmark; ``--time-limit S`` skips (and lists) the
-cases that would run past S seconds, so a prepared script stays inside its time slice.  ``--small`` shrinks the networks and
-buffers (32-32-8 / 32-32, buffer 4096; 20,000 for hindsight replay) so the whole benchmark runs in seconds (tests).
+updates per vector step), for several vmapped seed counts, in one run on one machine:
+compile once per (network, seeds), run one warm-up chunk, then time ``--iters`` iterations
+(every iteration: one env step of every env of every seed and ``updates_per_iter`` updates
+per seed).  Also times the two replay buffers' insert under vmap (the measurement behind
+the fast preset's ``replay = "ring"``).  Seed counts (``--seeds``): :func:`default_seeds`
+(1, 8, 32 on a CPU; up to 1024 on an accelerator).  A case that runs out of device memory
+is recorded with its error instead of ending the benchmark; ``--time-limit S`` skips (and
+lists) the cases that would run past S seconds.  ``--small`` shrinks the networks and
+buffers (32-32-8 / 32-32, buffer 4096; 20,000 for hindsight replay) for the tests.
 """
 
 from __future__ import annotations

@@ -2,110 +2,17 @@
 
 ``train_peer("sac" | "ppo", ...)`` runs ``brax.training.agents.{sac,ppo}.train`` (brax
 0.14.2) unchanged on ``LaparoscopeEnv(descriptor="fine", reward="paper",
-episode_length=None)`` -- the brax convention: brax's ``EpisodeWrapper`` owns the step
-limit (``episode_length=600``) -- and evaluates the trainer's *deterministic* policy
-(``make_policy(params, deterministic=True)``) with lapjax's own
+episode_length=None)`` (brax's ``EpisodeWrapper`` owns the step limit) and evaluates the
+trainer's *deterministic* policy with lapjax's own
 :func:`lapjax.train.evaluation.evaluate_policy` on the fixed lesion set
-``eval_keys(lesion_seed, eval_n)`` of ``LaparoscopeEnv(..., episode_length=600)`` (the
-env keeps its own limit there, exactly as lapjax's trainer evaluates), so the curves
-are comparable with lapjax's ``eval.csv``.
+``eval_keys(lesion_seed, eval_n)``, so the curves are comparable with lapjax's ``eval.csv``.
+:class:`FreshLesionAutoReset` (``wrap_fresh``) replaces brax's ``AutoResetWrapper`` so
+that every reset draws a new lesion; a proxy of ``brax.training.acting`` inside the
+trainer's module records the params brax evaluates.  Not safe for two calls of the same
+method in concurrent threads of one process.
 
-Fresh lesions (``FreshLesionAutoReset``, ``wrap_fresh``)
--------------------------------------------------------
-brax's ``AutoResetWrapper`` restarts a done env from the state it was *first* reset to
-(``info["first_pipeline_state"]``/``info["first_obs"]``), so a brax trainer with
-``num_envs = N`` would only ever see N lesions (and N initial joint vectors).
-``FreshLesionAutoReset`` replaces it: every env carries a PRNG key in
-``state.info["fresh_reset_key"]`` (``fold_in(reset key, salt)`` at ``reset``); when an env
-is done it is restarted from ``env.reset(sub)`` with ``key, sub = split(key)`` -- a new
-lesion, planned, and new initial joints -- and only that env's key advances, so every
-env slot has its own reproducible sequence of episodes.  Like brax's wrapper it
-
-* zeroes ``info["steps"]`` of envs that were done at the *start* of the next ``step``
-  (so on the done step ``steps == episode_length`` and ``truncation == 1`` are visible to
-  the trainer, and the first step of the new episode has ``steps == action_repeat``),
-* clears ``done`` before stepping, replaces ``pipeline_state`` and ``obs`` of done envs,
-  and leaves ``reward``, ``done``, ``metrics`` and the transition's info
-  (``truncation``, ``episode_done``, ``episode_metrics``, ``success``, ``terminal_obs``)
-  of the done step as they are;
-
-and in addition it refreshes the per-episode info the env's reset sets (for
-LaparoscopeEnv: ``task_feasible``, ``min_steps``, ``lower_bound_steps``, ``t``), which
-brax's wrapper can leave stale because its episodes repeat.  Pytree structure, shapes
-and dtypes are unchanged by ``step`` (``first_pipeline_state``/``first_obs`` are not
-added; ``fresh_reset_key`` is).  The fresh batch reset (the planner, ~40x a step) is
-computed under ``lax.cond(any(done))``: a real branch at the batch level, so steps on
-which no env finishes pay nothing (under a further ``vmap`` it turns into a select and
-stays correct).  ``wrap_fresh`` has the signature of ``brax.envs.training.wrap``
-(Vmap/DomainRandomizationVmap -> Episode -> FreshLesionAutoReset) and is passed to the
-trainers as ``wrap_env_fn``.  Keys must be raw ``uint32[..., 2]`` keys (what brax uses).
-
-Getting the params out of brax
-------------------------------
-For the duration of the call, the name ``acting`` *inside the trainer's own module
-only* (``brax.training.agents.{sac,ppo}.train``) is swapped for a proxy of
-``brax.training.acting`` whose ``Evaluator`` runs no brax evaluation (so brax's eval env
-is never reset nor compiled: lapjax evaluates) and records the params it is handed;
-everything else in the trainers is untouched.
-
-* PPO: the params come from the official ``policy_params_fn(env_steps, make_policy,
-  params)`` callback (brax calls it at step 0 and after every epoch); ``run_evals=False``.
-* SAC (0.14.2 has no ``policy_params_fn`` and its ``progress_fn`` gets no params): brax
-  calls ``Evaluator.run_evaluation((normalizer_params, policy_params), ...)`` at step 0
-  and after every epoch, immediately before ``progress_fn(env_steps, metrics)``; the
-  proxy records those params and ``progress_fn`` evaluates them with
-  ``make_inference_fn(network)(params, deterministic=True)`` (the network captured from
-  the ``network_factory`` brax calls).
-
-Not safe for two calls of the same method in concurrent threads of one process.
-
-Evaluation points are brax's epoch boundaries: ``num_evals = max(1, ceil(total_steps /
-eval_every)) + 1`` (the +1 is brax's step-0 evaluation), and brax sizes epochs to cover
-``total_steps`` (SAC: after ``min_replay_size`` prefill steps), so the rows' ``env_steps``
-(brax's exact count, prefill included) are near, not exactly at, multiples of
-``eval_every`` and the last one is >= ``total_steps``.
-
-``updates`` (gradient steps so far), derived from brax's schedule:
-* SAC: ``(env_steps - prefill) / (num_envs * action_repeat) * grad_updates_per_step``,
-  ``prefill = ceil(min_replay_size / num_envs) * num_envs * action_repeat`` (every
-  training step is one actor step of all envs and ``grad_updates_per_step`` SGD steps on
-  batches of ``batch_size``; each SGD step updates alpha, both Q nets and the actor).
-* PPO: ``env_steps / (batch_size * unroll_length * num_minibatches * action_repeat) *
-  num_minibatches * num_updates_per_batch`` (one minibatch SGD step each).
-
-Timing (``train_peer``'s ``wall_s``/``compile_s``/``eval_s``/``train_s``): ``wall_s`` is
-the whole brax ``train`` call; ``compile_s`` is the time spent in JAX tracing, lowering
-and XLA compilation during it (the union of the ``jax.monitoring`` time spans of
-``/jax/core/compile/{jaxpr_trace,jaxpr_to_mlir_module,backend_compile}_duration``, so
-nested traces count once): brax's first-call compile of its pmapped programs plus the
-lapjax eval program; ``eval_s`` is the lapjax evaluations' run time (their compile
-excluded); ``train_s = wall_s - compile_s - eval_s``, brax's training proper (env steps,
-updates, host loop).  ``brax_walltime_s`` is brax's own ``training/walltime`` (its epochs,
-first-epoch compile included).  On a shared machine these are indicative only.
-
-Hyperparameters (defaults, chosen for a 2-core CPU and a ~1e5-step budget; override
-any brax ``train`` keyword -- and ``hidden`` -- through ``hparams``):
-
-* SAC: ``num_envs=16``, ``batch_size=256``, ``grad_updates_per_step=4`` (update-to-data
-  0.25, 4x lapjax's ``fast`` TD3 preset's 1/16), ``learning_rate=3e-4`` (actor and
-  critic; alpha is brax's fixed 3e-4), ``discounting=0.98`` (lapjax's ``fast``),
-  ``reward_scaling=1``, ``tau=0.005``, ``min_replay_size=2048`` (capped at
-  ``total_steps // 4``), ``max_replay_size=total_steps``, ``normalize_observations=True``,
-  ``hidden=(256, 256)`` (brax's default, lapjax's ``fast`` size), ``num_eval_envs=1``
-  (brax's evaluator is bypassed anyway).
-* PPO: ``num_envs=128``, ``unroll_length=20``, ``batch_size=64``, ``num_minibatches=4``
-  (5120 env steps per PPO iteration, ~20 iterations per 1e5 steps),
-  ``num_updates_per_batch=4``, ``learning_rate=3e-4``, ``entropy_cost=1e-3``,
-  ``discounting=0.98``, ``gae_lambda=0.95``, ``clipping_epsilon=0.2``,
-  ``reward_scaling=1``, ``normalize_observations=True``, ``hidden=(256, 256)`` for the
-  policy and value nets, ``num_eval_envs=1``, ``run_evals=False``.
-
-Measured once (SAC defaults, ``seed=0, total_steps=100_000, eval_every=20_000,
-lesion_seed=0, eval_n=200``; 2 shared CPU cores): success rate 0.08 / 0 / 0.005 /
-0.02 / 0.165 / 0.50 at 0 / 21,648 / 41,248 / 60,848 / 80,448 / 100,048 env steps
-(0 ... 24,500 updates; median steps to target 79.5 at the end, 1.67x the kinematic
-minimum); ``wall_s`` 267, ``compile_s`` 63, ``train_s`` 203, ``eval_s`` 1.3.  Two runs
-gave the same curve (CPU, same seed).
+The wrapper's contract, how the params leave brax, the evaluation points, the ``updates``
+count, the timing fields and the default hyperparameters: docs/CONTRACTS.md, "Benchmarks".
 """
 
 from __future__ import annotations

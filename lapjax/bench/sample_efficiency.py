@@ -1,78 +1,18 @@
 """``lapjax bench sample-efficiency``: env steps (and updates) each method needs to learn.
 
-Every method trains ``--seeds`` seeds on ``LaparoscopeEnv`` with the default task
-(5 mm / 0.05 rad per step / 600 steps, random lesions, initial joints uniform in
-[-pi, pi]^3) and is scored by the same function on the same lesions: the deterministic
-policy on the fixed evaluation set ``eval_keys(--lesion-seed, --eval-n)``
-(:func:`lapjax.train.evaluation.evaluate_policy`), every ``--eval-every`` env steps.
+Every method trains ``--seeds`` seeds on ``LaparoscopeEnv`` with the default task and is
+scored by the same function on the same lesions: the deterministic policy on the fixed
+evaluation set ``eval_keys(--lesion-seed, --eval-n)``
+(:func:`lapjax.train.evaluation.evaluate_policy`), every ``--eval-every`` env steps.  Per
+seed, the env steps of the first evaluation at >= 90 % and >= 95 % success (a seed that
+never gets there is censored, never dropped); over seeds the median and the IQM with
+bootstrap CIs (:mod:`lapjax.report.stats`); wall seconds to 95 % are run time only
+(compile reported apart).  Methods (``--methods``): the lapjax presets and their
+ablations (:data:`ABLATIONS`), brax's SAC and PPO (:data:`PEER_VARIANTS`),
+Stable-Baselines3 (:data:`SB3_VARIANTS`) and the paper's values (:data:`PAPER_REPORTED`).
 
-How it counts (what a paper needs):
-
-* env steps are summed over a run's parallel envs and include the warm-up;
-  gradient updates are counted too (critic updates; TD3's delayed actor updates are
-  half of them);
-* per seed, the env steps of the first evaluation at >= 90 % and >= 95 % success; a seed
-  that never gets there is *censored* (inf, "not reached"), never dropped; over seeds
-  the median and the IQM with percentile-bootstrap 95 % CIs, and how many seeds got
-  there (:mod:`lapjax.report.stats`);
-* wall seconds to 95 % are run time only: every program is compiled ahead of time
-  (``jit(...).lower(...).compile()``) and its compile time is reported apart;
-  evaluation time is included in the wall time (it is part of running the benchmark,
-  identical for every lapjax method);
-* final success, median and p90 steps to target and their ratio to the IK minimum
-  (exact-pose steps of the analytic-IK controller from the same initial joints).
-
-Methods (``--methods``, comma-separated; default all):
-
-* ``efficient`` -- the ``efficient`` preset (TD3 + hindsight relabeling + 3-step returns
-  + LayerNorm critics at an update-to-data ratio of 4, the ``"log"`` reward with a 0.05
-  action cost, γ rising from 0.9 to 0.95 over the run, 50k env steps); its ablations
-  ``efficient-no-action-cost``, ``efficient-paper-reward``, ``efficient-no-layernorm``,
-  ``efficient-utd-1/16`` (update-to-data 1/16), ``efficient-utd-4`` (a constant γ 0.9)
-  each change one thing, ``efficient-no-her`` (uniform ring replay: no relabeling and,
-  without episode order, one-step returns) two; ``efficient-utd-2`` is the preset of
-  2026-12-22 to 2026-12-24 (update-to-data 2, a constant γ 0.9), and
-  ``efficient-gamma-0.95`` (``fast``'s discount) and ``efficient-gamma-rise`` (the rising
-  discount at ratio 2) are ablations of it; ``efficient-gamma-0.98`` is the preset until
-  2026-12-22 (that at γ 0.98, 100k env steps), and ``efficient-1-step`` (one-step
-  returns), ``efficient-1-step-utd-1`` / ``efficient-1-step-utd-4`` (that at ratio 1 / 4)
-  are ablations of it; ``efficient-128-envs`` is the preset's learner with one update per
-  vector step, as ``fast``, at 128 envs (3.2M env steps), and ``efficient-128-envs-pd1``
-  that with no policy delay (the actor updated at every critic update) over 2.4M;
-* ``fast`` -- the ``fast`` preset (its own 2.4M budget unless ``--budget-of``);
-* ``paper-d2`` / ``paper-d1`` -- the paper's DDPG (docs/MODEL.md §7) with descriptor two
-  (``paper20``) / one (``joints``), for ``--budget`` env steps per seed (the paper's
-  2000 episodes are up to 1.2M: a GPU job);
-* ``sac`` / ``ppo`` -- brax's own trainers on the same env, with lesions redrawn at every
-  reset (:mod:`lapjax.bench.peers`), evaluated by lapjax's evaluation, at
-  :mod:`lapjax.bench.peers`' defaults and the paper reward; their variants
-  (:data:`PEER_VARIANTS`) ``sac-utd-1`` / ``sac-utd-2`` / ``sac-utd-4`` (update-to-data
-  1 / 2 / 4, as ``efficient``'s rows), ``sac-utd-1-paper`` (ratio 1, the paper reward),
-  ``ppo-256`` / ``ppo-1024`` (256 / 1,024 envs) and ``ppo-256-paper``, each with the
-  task's best reward (``log`` + action cost 0.05) unless named ``-paper``; ``--peer-set
-  METHOD:KEY=VALUE`` changes a brax keyword or the task (``reward``, ``action_cost``) of
-  one peer for a tuning run, recorded in its settings;
-* ``sb3-td3-her`` -- Stable-Baselines3's TD3 with its ``HerReplayBuffer`` on the goal env
-  (:mod:`lapjax.bench.sb3_peer`; the ``peers`` extra, refused with the install hint
-  without it), and ``sb3-td3-her-paper`` with the paper reward (:data:`SB3_VARIANTS`);
-* the paper's reported values are a reference row, read off its text and Figs. 14-17.
-
-The protocol (``--seeds``, ``--seed-offset``, ``--eval-every``, ``--eval-n``,
-``--lesion-seed``) is every method's; ``--seeds-of``, ``--eval-every-of`` and
-``--budget-of METHOD=N`` give one method its own seed count, evaluation interval and
-budget, so one invocation runs a table whose peers use fewer seeds where their CPU cost
-forces it (``benchmarks/heldout.sh``); each method's row in ``results.json`` records its
-own protocol.
-
-Output (``--out DIR``, default ``runs/bench-sample-efficiency``): ``METHOD.json`` per
-method (written when it finishes; a rerun skips finished methods with the same
-protocol and the same settings, a lapjax preset's or a peer's, so an interrupted
-benchmark loses at most the method it was running),
-``curves.csv`` (one row per method x seed x evaluation), ``episodes.csv`` (training
-episodes of the lapjax methods), ``results.json``, ``efficiency.png`` (success vs env
-steps, median over seeds with a min-max band) and ``paper_figure.png`` (total reward
-and steps to target per episode, mean with a min/max band over seeds, as the paper's
-Figs. 14-17).  ``--smoke`` runs every method at a tiny budget and network (the suite).
+How it counts, every method, the per-method protocol flags and the output files:
+docs/CONTRACTS.md, "Benchmarks"; the results: docs/benchmarks.md.
 """
 
 from __future__ import annotations
@@ -93,10 +33,11 @@ from lapjax.errors import InputError
 # each against the efficient preset: one change (the ring replay: two); the older presets
 # (efficient-utd-2, efficient-gamma-0.98) and the rows measured against them change
 # their keys too, so that each method's settings stay the ones its results were run with
-#: the preset from 2026-12-22 to 2026-12-24: update-to-data 2, a constant γ 0.9
+#: the efficient preset before the current one: update-to-data 2, a constant γ 0.9
+#: (when each earlier preset held: docs/results/presets.md)
 EFFICIENT_UTD_2 = {"updates_per_iter": 32, "gamma_gap_final": 1.0}
-#: the preset as the development table (2026-12-16) and the first held-out table
-#: (2026-12-18) measured it: that at γ 0.98 and 100k env steps; its ablations keep both
+#: the preset before that, as the development table and the first held-out table
+#: measured it: that at γ 0.98 and 100k env steps; its ablations keep both
 EFFICIENT_GAMMA_098 = {**EFFICIENT_UTD_2, "gamma": 0.98, "total_steps": 100_000}
 EFFICIENT_128_ENVS = {"num_envs": 128, "updates_per_iter": 1, "total_steps": 3_200_000,
                       "warmup_steps": 10_000, "buffer_size": 400_000}
@@ -115,18 +56,18 @@ ABLATIONS = {
     "efficient-no-her": {"replay": "ring", "her_ratio": 0.0, "n_step": 1},
     "efficient-no-layernorm": {"layer_norm": False},
     "efficient-utd-1/16": {"updates_per_iter": 1},
-    # update-to-data 4 at a constant γ 0.9 (docs/results/cheap_learning.md §14)
+    # update-to-data 4 at a constant γ 0.9 (docs/results/cheap_learning/14_shorter_paths.md)
     "efficient-utd-4": {"gamma_gap_final": 1.0},
-    # fast's discount, at ratio 2 (§12)
+    # fast's discount, at ratio 2 (docs/results/cheap_learning/12_efficient_gamma_0.95.md)
     "efficient-gamma-0.95": {**EFFICIENT_UTD_2, "gamma": 0.95},
     # the discount rising from 0.9 to 0.95 over the run (its gap 1 - γ to half of itself),
-    # at ratio 2 (§14)
+    # at ratio 2 (docs/results/cheap_learning/14_shorter_paths.md)
     "efficient-gamma-rise": {"updates_per_iter": 32},
     # fast's regime at 128 envs: one update per vector step (update-to-data 1/128), over
-    # 3.2M env steps = 25k updates (§17)
+    # 3.2M env steps = 25k updates (docs/results/cheap_learning/17_efficient_128_envs.md)
     "efficient-128-envs": EFFICIENT_128_ENVS,
     # that with the actor (and the targets) updated at every critic update, over 2.4M env
-    # steps = 18.7k updates (§18)
+    # steps = 18.7k updates (docs/results/cheap_learning/18_stops_xla_policy_delay.md)
     "efficient-128-envs-pd1": {**EFFICIENT_128_ENVS, "total_steps": 2_400_000,
                                "policy_delay": 1},
 }

@@ -1,24 +1,14 @@
 """Stable-Baselines3 as a peer: TD3 with its ``HerReplayBuffer`` on the goal env.
 
 The library most users would reach for.  It trains on :class:`lapjax.env.gym_adapter.
-LaparoscopeGoalEnv` (the same jitted ``reset_fn``/``step_fn`` as lapjax's own learners,
-NumPy in and out; ``compute_reward`` replays a transition for a relabelled goal through
+LaparoscopeGoalEnv` (the same jitted ``reset_fn``/``step_fn`` as lapjax's own learners;
+``compute_reward`` replays a transition for a relabelled goal through
 :meth:`~lapjax.env.laparoscope.LaparoscopeEnv.goal_transition`, the code lapjax's own
-hindsight replay uses) and is evaluated like every other method: its deterministic
-policy (``predict(..., deterministic=True)``) on the fixed lesion set
-``eval_keys(lesion_seed, eval_n)``, 600 steps, by :func:`evaluate_sb3` (a host loop over
-one batched jitted env step per control step, the goal env's own observation features).
-
-Settings (:data:`SB3_DEFAULTS`): SB3's TD3 with the HER settings of its documentation
-(``n_sampled_goal`` 4, ``"future"`` goals), the task's best reward (``log`` with action
-cost 0.05, as ``efficient``), 128x128 networks, learning rate 3e-4, batch 256, gamma 0.98,
-Gaussian action noise 0.2, one gradient step per env step (update-to-data 1), 2,000 steps
-of warm-up.
-``features = "fine"`` gives the networks lapjax's ``fine`` descriptor, computed from the
-dict observation by a features extractor (:func:`fine_goal_features`), as lapjax's own
-learners see the task; ``"flat"`` is SB3's default concatenation of the dict.
-Each ``updates`` count is SB3's own ``_n_updates``.  How they were tuned:
-``docs/results/peers_tuning.md``.
+hindsight replay uses) and is evaluated like every other method: its deterministic policy
+on the fixed lesion set ``eval_keys(lesion_seed, eval_n)``, 600 steps, by
+:func:`evaluate_sb3`.  Settings: :data:`SB3_DEFAULTS` (each in words: docs/CONTRACTS.md,
+"Benchmarks"; how they were tuned: docs/results/peers_tuning.md); each ``updates`` count
+is SB3's own ``_n_updates``.
 
 Needs the ``peers`` extra (``pip install 'lapjax[peers]'``: stable-baselines3 and torch);
 :func:`require` refuses the method with that hint when they are missing.  Nothing here
@@ -143,7 +133,7 @@ def _goal_env(s: dict):
         ``HerReplayBuffer(copy_info_dict=True)`` deep-copies the stored info of every
         sampled transition at every gradient step.  With the goal env's own info (its
         diagnostics, metrics and two arrays) that copy took 10 of a 3,000-step run's
-        26 s of training here (cProfile, 2026-12-18); an int copies in a fraction of
+        26 s of training (docs/results/peers_tuning.md); an int copies in a fraction of
         that.  Learning is unchanged: the rewards are the goal env's, from the same rows."""
 
         def __init__(self, env, capacity: int):
@@ -254,7 +244,7 @@ def train_sb3(*, seed: int, total_steps: int, eval_every: int, lesion_seed: int,
     torch.manual_seed(seed)
     # One intra-op thread: at 128x128 and batch 256 the matmuls are too small to share, and
     # with another process on the 2-core machine torch's spinning OpenMP workers slowed
-    # a 30k-step run over 4x (2026-12-18).
+    # a 30k-step run over 4x (docs/results/peers_tuning.md).
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     env, base, params = _goal_env(s)

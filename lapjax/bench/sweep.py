@@ -2,26 +2,15 @@
 
 One setting (``--preset``, default ``fast``), its runs (seeds) vmapped in one program,
 for ``--runs`` (default 1, 8, 32, 128) runs, each laid over the first ``k`` devices
-for every ``k`` in ``--devices`` (default 1, 2, 4) that the machine has: the runs axis
-is laid over a 1-D mesh exactly as ``lapjax sweep`` lays it (:mod:`lapjax.runs.devices`: every
-leaf of the training state and hyperparameters split along the mesh's ``runs`` axis, the
-vmapped chunk run per device under ``shard_map``; on one device the plain jitted
-program), and a run count that the device count does not divide is padded with extra
-runs, which are computed but not counted.  One run of the
-benchmark measures every case:
-
-* ``compile_s``: the chunk program's ahead-of-time compile (``lower(...).compile()``),
-  apart from the timing; the initial state is built once for the largest case and sliced;
-* then one warm-up chunk and ``--repeats`` timed chunks of ``--iters`` iterations (one
-  env step of every env and ``updates_per_iter`` updates per run each), best kept:
-  ``env_steps_per_s`` and ``updates_per_s`` count the real runs only.
-
-On a CPU with fewer than ``--cpu-devices`` (default 4) devices the benchmark reruns
-itself in a subprocess with ``JAX_NUM_CPU_DEVICES`` set, so the multi-device cases exist;
-those forced devices share the machine's cores (the output says how many), so there they
-measure the partitioning's overhead, not added compute.  ``--small`` is a tiny network
-and env count at 3 runs on 1 and 2 devices (3 runs padded to 4 on 2; tests).
-``--time-limit S`` skips (and lists) the cases that would run past S seconds.
+for every ``k`` in ``--devices`` (default 1, 2, 4) that the machine has, exactly as
+``lapjax sweep`` lays them (:mod:`lapjax.runs.devices`); a run count that the device count
+does not divide is padded with extra runs, computed but not counted.  Per case: the
+ahead-of-time ``compile_s``, then one warm-up chunk and ``--repeats`` timed chunks of
+``--iters`` iterations, best kept.  On a CPU with fewer than ``--cpu-devices`` devices it
+reruns itself with ``JAX_NUM_CPU_DEVICES`` set (those devices share the machine's cores,
+so they measure the partitioning's overhead).  ``--small`` is a tiny case for the tests;
+``--time-limit S`` skips (and lists) the cases that would run past S seconds.  What each
+number counts: docs/CONTRACTS.md, "Benchmarks".
 """
 
 from __future__ import annotations

@@ -1,63 +1,18 @@
 """State descriptors by name (paper 4.4): pure functions ``(mech, measurement) -> obs``.
 
-* ``"joints"`` (descriptor one, 3-d): ``q / pi`` (joint angles wrapped to
-  ``[-pi, pi)``, scaled to ``[-1, 1)``).  It carries no information about the goal,
-  which is why the paper's agent never learns with it.
-* ``"paper20"`` (descriptor two, 20-d): the joint variables, the two goal distances
-  and the on-target flag (what the paper names), completed to 20 dims with positions
-  and offsets as in the pyglet arm tutorial the paper's environment descends from.
-  Lengths are divided by the mechanism reach ``R = a2 + a3 + a4``; positions are
-  relative to the base ``P_b``.  Layout:
-
-  ====== ===================================================================
-  index  content
-  ====== ===================================================================
-  0-2    q1, q2, q3 / pi
-  3      |P_f P_i| / R          (fixed point -> incision distance)
-  4      |P_e P_l| / R          (tip -> lesion distance)
-  5      on-target flag (1.0 when both distances are under their tolerances)
-  6-7    (o2 - P_b) / R         (end of link a2)
-  8-9    (o3 - P_b) / R         (end of link a3)
-  10-11  (P_f - P_b) / R        (fixed point o4)
-  12-13  (P_e - P_b) / R        (laparoscope tip o5)
-  14-15  (P_i - P_f) / R        (offset fixed point -> incision)
-  16-17  (P_l - P_e) / R        (offset tip -> lesion)
-  18-19  cos, sin of the target heading (direction incision -> lesion)
-  ====== ===================================================================
-
-* ``"fine"`` (20-d, lapjax's own, not the paper's): a descriptor built for precise
-  positioning. Joint angles as ``cos q, sin q`` (no jump at ±π), the two goal offsets at
-  three scales — coarse ``/R``, ``tanh(offset / 2 cm)`` and ``tanh(offset / 5 mm)``, so
-  millimetre errors at the 5 mm tolerance are O(1) inputs instead of O(0.01) — and the
-  heading error as ``sin, cos(φ − φ*)``. Layout: 0-2 cos q, 3-5 sin q,
-  6-7 (P_i − P_f)/R, 8-9 tanh((P_i − P_f)/0.02), 10-11 (P_l − P_e)/R,
-  12-13 tanh((P_l − P_e)/0.02), 14-15 sin, cos of (heading − target heading),
-  16-17 tanh((P_i − P_f)/0.005), 18-19 tanh((P_l − P_e)/0.005). Like ``paper20`` it uses
-  only task-space quantities (no inverse kinematics). How it compares with ``paper20``:
-  docs/results/descriptors.md.
-
-* ``"margin"`` (24-d, lapjax's own): ``fine`` followed by, for ``d = |P_f P_i|`` then
-  ``|P_e P_l|``, 20-21 ``tanh((d − 5 mm) / 0.5 mm)`` and 22-23 ``tanh(log(d / 5 mm))``:
-  which side of the completion tolerance each distance is on, resolved to a fraction of
-  a millimetre. Learned ``fine`` policies were seen to stall with one distance just
-  over 5 mm; these inputs make that edge sharp for the critic. The tolerance in the
-  features is the task default (5 mm, docs/MODEL.md §6), not ``EnvParams.tol_*``.
-  Measured against ``fine``: docs/results/descriptors.md.
+* ``"joints"`` (descriptor one, 3-d): ``q / pi``; it carries no information about the goal.
+* ``"paper20"`` (descriptor two, 20-d): the joint variables, the two goal distances and
+  the on-target flag, completed to 20 dims with positions and offsets.
+* ``"fine"`` (20-d, lapjax's own): cos / sin of the joints, the two goal offsets at three
+  scales (``/R``, ``tanh(offset / 2 cm)``, ``tanh(offset / 5 mm)``) and the heading error.
+* ``"margin"`` (24-d, lapjax's own): ``fine`` and which side of the 5 mm completion
+  tolerance each distance is on.
 
 Register more with :func:`register`; a descriptor is ``fn(mech, m) -> (dim,) array``
 and its static ``dim`` (and, optionally, ``bounds(params) -> (low, high)``).
-
-Bounds (:func:`bounds`, the gymnasium adapter's observation space): every feature of the
-four descriptors above has a finite range.  Angles, cos / sin, tanh and the on-target flag
-are exact (``[-1, 1]`` or ``[0, 1]``).  Lengths are bounded by the workspace
-(:func:`workspace`, from the env's parameters): with ``R = a2 + a3 + a4`` and the base
-``P_b`` fixed by the planner parameters, ``|o2 - P_b| = a2``, ``|o3 - P_b| <= a2 + a3``,
-``|P_f - P_b| <= R``, ``|P_e - P_b| <= R + L``; the incision lies on the abdominal wall, so
-``|P_i| <= max(a_p, b_p)``; the lesion lies in its sampling box, so ``|P_l| <= rho_l``
-(the box's farthest corner in x-y); hence ``L = |P_l - P_i| <= max(a_p, b_p) + rho_l``,
-``|P_f P_i| <= R + |P_b| + max(a_p, b_p)`` and ``|P_e P_l| <= R + L_max + |P_b| + rho_l``.
-Each such bound is widened by 1 % (float32 rounding; they are far from tight anyway).
-A descriptor registered without bounds gets ``(-inf, inf)``.
+:func:`bounds` gives every feature's finite range (the gymnasium observation space).
+Each layout, index by index, and how the bounds follow from the workspace: docs/MODEL.md,
+"State descriptors in detail"; how the descriptors compare: docs/results/descriptors.md.
 """
 
 from __future__ import annotations

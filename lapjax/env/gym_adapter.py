@@ -8,32 +8,11 @@ Peers such as Stable-Baselines3 train on exactly the same task: the same jitted
     gymnasium.make_vec("lapjax/Laparoscope-v0", num_envs=64, vectorization_mode="vector_entry_point")
     gymnasium.make("lapjax/LaparoscopeGoal-v0")                     # dict observation, HER
 
-Keyword arguments are :class:`~lapjax.env.laparoscope.LaparoscopeEnv`'s (``descriptor``, ``reward``,
-``episode_length`` (default 600), ``n_azimuth``, ``curve``, ``max_lesion_tries``) plus
-``params`` (an :class:`~lapjax.env.laparoscope.EnvParams`) and ``render_mode="rgb_array"``.
-
-* :class:`LaparoscopeGymEnv`: one env.  ``terminated`` is completion, ``truncated`` the
-  step limit (``info["truncation"]``); the observation of the final step is the terminal
-  one (gymnasium's convention).  The observation space is the descriptor's bounded box
-  (:func:`lapjax.env.descriptors.bounds`: the true range of every feature), the action space
-  ``[-1, 1]^3``.  Seeding: ``reset(seed=s)`` restarts the episode key stream at
-  ``PRNGKey(s)``; later resets split it (``reset()`` before any seed: ``PRNGKey(0)``).
-* :class:`LaparoscopeVectorEnv`: ``num_envs`` envs stepped by one jitted, vmapped call,
-  auto-reset in gymnasium's default ``NEXT_STEP`` mode (the step after an episode ended
-  resets that env: reset observation, reward 0, not terminated/truncated; its action is
-  ignored).  ``reset(seed=s)`` seeds env ``i`` with ``s + i`` (as ``SyncVectorEnv`` does),
-  so env ``i`` follows exactly the key stream of a :class:`LaparoscopeGymEnv` reset with
-  ``seed=s + i`` and reset again (``reset()``) after each of its episodes.
-* :class:`LaparoscopeGoalEnv`: the goal-conditioned form for hindsight relabeling
-  (Stable-Baselines3's ``HerReplayBuffer``, ...): a dict observation ``observation`` (the
-  goal-free state: cos, sin of the joints, the link ends and tip relative to the base /
-  R, and L / R -- goal-free, so a relabeled goal leaves it valid), ``achieved_goal``
-  ``(P_f, P_e)`` and ``desired_goal`` ``(P_i, P_l)`` (:meth:`LaparoscopeEnv.achieved_goal`
-  / :meth:`~LaparoscopeEnv.desired_goal`, metres), and :meth:`~LaparoscopeGoalEnv.compute_reward`.
-
-Every env caches its jitted programs per static choice in the process, so many instances
-(``check_env``, ``SyncVectorEnv``) compile once.  Requires gymnasium (``pip install
-'lapjax[gym]'``).
+:class:`LaparoscopeGymEnv` is one env, :class:`LaparoscopeVectorEnv` ``num_envs`` envs
+stepped by one jitted call (``NEXT_STEP`` auto-reset), :class:`LaparoscopeGoalEnv` the
+goal-conditioned form for hindsight relabeling.  Keyword arguments, spaces, seeding and
+the goal env's observation: docs/CONTRACTS.md, "gymnasium".  Every env caches its jitted
+programs per static choice in the process.  Requires ``pip install 'lapjax[gym]'``.
 """
 
 from __future__ import annotations

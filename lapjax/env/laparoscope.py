@@ -1,48 +1,18 @@
 """The planar telecentric mechanism environment (paper 4.1, 4.3, 4.4, 5.1) as a brax Env.
 
-Each episode (``reset``):
-
-1. draws a lesion uniformly in the box ``[lesion_low, lesion_high]`` (default
-   ``x, y in [-0.08, 0.08] m``, ``z in [0, 0.08] m``: inside the paper patient's
-   abdomen, below the body-thickness plane ``z = h = 0.12 m`` where the organs lie,
-   and around the paper's example lesion (0.035, 0.02, 0.03));
-2. runs the jitted planner (:func:`lapjax.model.planner.plan`) for incision, base and axis;
-   a draw is accepted when the plan is feasible, the goal pose is reachable by the
-   3-R chain (analytic IK) and ``L > 1 mm``; rejected draws are redrawn inside a
-   ``lax.while_loop`` of at most ``max_lesion_tries`` tries (static).  If every try
-   fails the last draw is kept and ``info["task_feasible"]`` is 0 (never happens for
-   the defaults: >99% of draws are feasible);
-3. draws the initial joints uniformly in ``[init_low, init_high]^3`` (``[-pi, pi]^3``).
-
-Each ``step``: the action (3,) is clipped to ``[-1, 1]`` (the actor's tanh output;
-NaN is read as 0) and scaled by ``max_step`` (0.05 rad per control step) into joint
-increments; joints wrap to ``[-pi, pi)``.  Then, with ``d_f = |P_f P_i|`` and
-``d_e = |P_e P_l|`` (projected points, :mod:`lapjax.env.task`):
-
-* on target: ``d_f < tol_fixed_point`` and ``d_e < tol_tip`` (5 mm each);
-* completion (``info["success"]``): on target for ``hold_steps`` consecutive steps.
-  **Reading implemented:** the paper's — ``hold_steps = 1``, the episode completes
-  the first step both distances are within tolerance, reward +10 (reward ``"paper"``).
-  The pyglet-tutorial reading (hold 50 steps, +1 per on-target step) is
-  ``hold_steps=50`` with reward ``"tutorial"``;
-* termination = completion; truncation (``info["truncation"]``) = the
-  ``episode_length``-th step (600) without completion; ``done = termination or
-  truncation``.  The env never auto-resets: ``State.obs`` of the done step is the
-  terminal observation, also kept in ``info["terminal_obs"]`` because brax's
-  AutoResetWrapper replaces ``obs``.
-
-``episode_length=None`` hands the step limit to brax's ``EpisodeWrapper`` (brax's own
-convention: the env only terminates, the wrapper truncates and owns
-``info["steps"]``/``info["truncation"]``).  That is what the brax registry entry
-``"laparoscope"`` builds by default, so ``brax.envs.create("laparoscope",
-episode_length=600)`` and brax's trainers (``episode_length=600``) see exactly the
-same episodes as ``LaparoscopeEnv(episode_length=600)``.  The env's own step counter
-is ``info["t"]``, never ``info["steps"]``, so wrapping an env that keeps its own limit
-does not shift brax's counter either.
+Each episode (``reset``) draws a lesion in a box inside the abdomen, plans it with the
+jitted planner (infeasible draws are redrawn in a ``lax.while_loop``) and draws the
+initial joints; each ``step`` adds the clipped, scaled action to the joints.  Termination
+is completion (both distances within tolerance for ``hold_steps`` steps), truncation the
+``episode_length``-th step; the env never auto-resets (the done step's ``State.obs`` is the
+terminal observation, also in ``info["terminal_obs"]``).  ``episode_length=None`` hands the
+step limit to brax's ``EpisodeWrapper`` (what the registry entry ``"laparoscope"`` builds).
 
 Static choices (descriptor, reward, episode length, planner resolution) are
 constructor arguments; everything tunable is an :class:`EnvParams` pytree leaf, so
-``reset_fn``/``step_fn`` can be vmapped over params as well as over keys.
+``reset_fn``/``step_fn`` can be vmapped over params as well as over keys.  The episode in
+full (the lesion box, the two completion readings, termination vs truncation, the brax
+convention): docs/MODEL.md, "The episode in detail".
 """
 
 from __future__ import annotations
@@ -109,7 +79,7 @@ class EnvParams:
         step_cost=0.0,
         action_cost=0.0,
     ) -> "EnvParams":
-        """Task defaults (docs/MODEL.md §6: 5 mm, 0.05 rad/step, joints in [-pi, pi]^3, paper patient)."""
+        """Task defaults (5 mm, 0.05 rad/step, joints in [-pi, pi]^3, the paper patient; docs/MODEL.md)."""
         f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
         return cls(
             planner=PlannerParams.paper() if planner is None else planner,

@@ -1,34 +1,16 @@
 """Reward functions by name (paper 4.3): pure ``fn(params, prev, nxt, success, terminated)``.
 
 ``prev``/``nxt`` are :class:`lapjax.env.task.Measurement` before and after the step,
-``success`` is the completion flag of this step (on target for ``hold_steps``
-consecutive steps), ``terminated`` is ``success`` (true termination; truncation is
-not termination).  Weights live in :class:`lapjax.env.laparoscope.EnvParams` (pytree leaves):
-``distance_weight``, ``success_bonus``, ``on_target_bonus``, ``shaping_gamma``,
-``step_cost``.  Write ``D = (|P_f P_i| + |P_e P_l|) / D_max`` with ``D_max`` the
-per-episode bound of :func:`lapjax.env.task.distance_bound`, so ``D`` is in ``[0, 1]``.
+``success`` is the completion flag of this step, ``terminated`` is ``success`` (true
+termination; truncation is not termination).  Weights live in
+:class:`lapjax.env.laparoscope.EnvParams` (pytree leaves).  The rewards: ``"paper"`` (the
+paper's reading, default), ``"tutorial"`` (the pyglet arm-tutorial reading),
+``"potential"`` (potential-based shaping of the same distance), ``"sparse"`` and ``"log"``
+(lapjax's own: the paper reward with each distance on a log scale of its tolerance).
+Whatever the reward, the env subtracts ``action_cost * mean(a^2)`` on every step
+(``action_cost = 0``, the default, is the paper).
 
-* ``"paper"`` (the paper's reading, default): ``-w D`` on every intermediate step
-  (normalised to ``[-1, 0]`` for ``w = 1``), ``+success_bonus`` (10) instead on the
-  step that completes the task.
-* ``"tutorial"`` (the pyglet arm-tutorial reading): ``-w D`` every step,
-  ``+on_target_bonus`` (1) on every on-target step, ``+success_bonus`` added on the
-  completing step.  Pair with ``hold_steps=50`` for the tutorial's "hold it 50 steps".
-* ``"potential"``: potential-based shaping (Ng, Harada & Russell 1999) of the same
-  distance, ``Phi(s) = -w D(s)``: ``r = success_bonus * success + gamma Phi(s') - Phi(s)``
-  with ``Phi(s') = 0`` on termination; with ``gamma = shaping_gamma`` equal to the
-  agent's discount (paper 0.9) it leaves optimal policies unchanged.
-* ``"sparse"``: ``success_bonus`` on completion, ``-step_cost`` otherwise (default 0).
-* ``"log"`` (lapjax's own, not the paper's): the ``"paper"`` reward with each distance on a
-  logarithmic scale, ``-w (l(d_f) + l(d_e)) / (2 l(D_max))`` with
-  ``l(d) = log(1 + d / tol)`` and ``tol`` the completion tolerance of that distance, and
-  ``+success_bonus`` on the completing step.  It is in ``[-1, 0]`` like ``"paper"``, but a
-  millimetre near the tolerance weighs as much as a centimetre far away, so the critic can
-  tell 8 mm from 3 mm (under ``"paper"`` the two differ by about 0.005 per step).
-
-Whatever the reward's name, the env subtracts a control-effort term
-``action_cost * mean(a^2)`` (``a`` the clipped action in ``[-1, 1]^3``) on every step;
-``action_cost = 0`` (default) is the paper.
+Each reward's formula, and why ``"log"`` exists: docs/MODEL.md, "Rewards in detail".
 """
 
 from __future__ import annotations

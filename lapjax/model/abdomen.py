@@ -1,4 +1,4 @@
-"""Pneumoperitoneum model: the insufflated abdominal wall as an ellipsoid (paper §3.2).
+"""Pneumoperitoneum model: the insufflated abdominal wall as an ellipsoid (paper Sect. 3.2).
 
 Frame ``o_p-x_p y_p z_p``: x mediolateral, y superior–inferior, z anteroposterior
 (up, out of the patient). The abdominal wall is the upper half of

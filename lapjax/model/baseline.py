@@ -3,14 +3,11 @@
 :func:`ik_action` reads the goal pose's two IK solutions from the episode's task,
 picks the elbow branch that needs fewer steps from the current joints
 (:func:`lapjax.model.kinematics.steps_between`) and moves every joint straight toward it
-along its shortest way round, each increment clipped to the per-step limit.  The
-branch is re-chosen every step; the remaining step count of the chosen branch falls
-by exactly one per step and no branch's count can fall faster, so the controller
-reaches the exact goal pose in :func:`lapjax.model.kinematics.min_steps` steps, the lower
-bound of every policy for the exact pose.  With the 5 mm tolerances it often
-completes a little earlier (the env measures completion, not the exact pose; up to
-6 steps near a folded elbow); :func:`lapjax.model.kinematics.lower_bound_steps` is the
-strict (loose) bound for completion that no policy can beat.
+along its shortest way round, each increment clipped to the per-step limit; re-choosing
+the branch every step, it reaches the exact goal pose in
+:func:`lapjax.model.kinematics.min_steps` steps, the lower bound of every policy for the
+exact pose (why, and the bound for completion that no policy can beat,
+:func:`lapjax.model.kinematics.lower_bound_steps`: docs/MODEL.md, "The environment").
 
 :func:`rollout` plays any stateless policy ``policy(params, state) -> action`` for a
 fixed number of steps under ``lax.scan`` (no auto-reset; steps after ``done`` are

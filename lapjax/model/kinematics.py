@@ -1,23 +1,18 @@
 """Kinematics of the planar 3-R telecentric positioning mechanism (paper 3.5, 4.1).
 
-The mechanism works in the x-y plane (the projection used by the paper's
-environment).  With base ``P_b`` (o1), joint angles ``q = (q1, q2, q3)`` and link
-lengths ``a2, a3, a4``::
+The mechanism works in the x-y plane (the projection used by the paper's environment);
+with base ``P_b`` (o1), joints ``q = (q1, q2, q3)``, links ``a2, a3, a4``::
 
     o2 = P_b + a2 u(q1)
     o3 = o2  + a3 u(q1 + q2)
     o4 = o3  + a4 u(q1 + q2 + q3)            fixed point P_f (the telecentric point)
     o5 = o4  + L  u(q1 + q2 + q3)            laparoscope tip projection P_e
 
-with ``u(t) = (cos t, sin t)`` and ``L`` the horizontal incision-lesion distance (the
-laparoscope is mounted along the last link's heading; paper: "l sin alpha equals
-|P_i P_l| for programming convenience").
-
-Joints are unlimited revolute joints; angles are kept wrapped to ``[-pi, pi)``.
-
-Everything here is a pure function of float32 arrays, safe under ``jit``/``vmap``
-and never NaN: unreachable inverse-kinematics targets come back with
-``reachable=False`` and the closest elbow configuration (``cos q2`` clipped).
+with ``u(t) = (cos t, sin t)`` and ``L`` the horizontal incision-lesion distance
+(docs/MODEL.md, "The environment").  Joints are unlimited revolute joints; angles are
+kept wrapped to ``[-pi, pi)``.  Everything here is a pure function of float32 arrays, safe
+under ``jit``/``vmap`` and never NaN: unreachable inverse-kinematics targets come back
+with ``reachable=False`` and the closest elbow configuration (``cos q2`` clipped).
 """
 
 from __future__ import annotations

@@ -7,17 +7,12 @@ censored seed is ``inf`` (reported as "not reached"), and bootstrap intervals ta
 ends with the ``lower``/``higher`` percentile rules, so an ``inf`` end means the data
 cannot bound that side.
 
-* :func:`first_reach` -- env steps (or any x) of the first evaluation at or above a
-  threshold, ``inf`` if none;
-* :func:`iqm` -- interquartile mean (Agarwal et al. 2021): the mean of the middle 50 %
-  after trimming ``floor(n / 4)`` values at each end (scipy's ``trim_mean(x, 0.25)``);
-* :func:`bootstrap_ci` -- percentile bootstrap over seeds of any statistic;
-* :func:`iqm_along` -- the IQM along an axis (a vectorized statistic for scipy);
-* :func:`censored_quantile` -- a linear-interpolation quantile that orders ``inf`` above
-  every finite value and answers ``inf`` whenever the interpolation touches it;
-* :func:`scipy_bootstrap_ci` -- ``scipy.stats.bootstrap`` (percentile method) of a
-  statistic over seeds, with censoring-aware interval ends;
-* :func:`performance_profile` -- fraction of runs whose score exceeds each threshold.
+:func:`first_reach` (the first evaluation at or above a threshold, ``inf`` if none),
+:func:`iqm` (the interquartile mean of Agarwal et al. 2021, scipy's ``trim_mean(x, 0.25)``)
+and :func:`iqm_along` (vectorized), :func:`bootstrap_ci` and :func:`scipy_bootstrap_ci`
+(percentile bootstrap over seeds, censoring-aware ends), :func:`censored_quantile` (``inf``
+ordered above every finite value) and :func:`performance_profile`.  How the sweep report
+uses them: docs/SWEEP_REPORT.md.
 """
 
 from __future__ import annotations

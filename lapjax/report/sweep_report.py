@@ -7,60 +7,12 @@
     from lapjax.report.sweep_report import report
     res = report("runs/shaping")                      # dict; inf = censored / not reached
 
-Input is ``DIR/results.csv`` written by ``lapjax sweep``: one row per run and evaluation
-point, with the columns ``group, run, seed``, every setting key, then ``env_steps,
-updates, success_rate, median_steps_to_target, median_ratio_to_min, total_reward,
-final``.  A *setting* is the tuple of every setting column except ``seed_offset``; its
-runs are its seeds.  Per setting the report gives, following Agarwal et al. (2021,
-"Deep RL at the edge of the statistical precipice"):
-
-* **final success**: each seed's success rate at its last evaluation (``final = 1``),
-  summarised by the interquartile mean (IQM: the mean of the middle half of the seeds,
-  :func:`lapjax.report.stats.iqm`) with a 95 % stratified-bootstrap confidence interval;
-* **env steps to target**: each seed's env steps at its first evaluation with success
-  rate >= ``target`` (default 0.95).  A seed that never gets there is *censored* (its
-  value is only known to exceed its budget): it is kept as ``+inf``, never dropped, so
-  the IQM is ``inf`` ("not reached") once a censored seed is in the middle half, and an
-  interval end is ``inf`` when too many resamples are censored to bound that side
-  (:func:`lapjax.report.stats.scipy_bootstrap_ci`); JSON writes these as ``null``;
-* the number of seeds that reached the target;
-* the median over seeds of the final evaluation's median ratio of steps to target to
-  the IK minimum (seeds whose policy completed no lesion have no ratio and are left out
-  of this median; the count that defines it is reported);
-* a run that diverged (``diverged_at``, ``diverged_loss``: the env step and the loss;
-  :func:`lapjax.runs.driver.run_training` froze it there) counts as success 0 at that
-  evaluation and after, so it is censored for steps to target; the table names it;
-* a ranking: by final-success IQM (higher first), then env steps to target (fewer
-  first, not reached last), then file order;
-* for every pair of settings (a ranked above b), the **probability of improvement**
-  ``P(a better than b)``: the fraction of (seed of a, seed of b) pairs in which a's seed
-  is better, a tie counting one half (Agarwal et al.'s P(X > Y), the Mann-Whitney U over
-  the number of pairs; :func:`lapjax.report.stats.probability_of_improvement`), in final
-  success and in env steps to target (a censored seed is worse than one that got there;
-  two censored seeds tie), with a stratified-bootstrap CI (each setting's seeds
-  resampled on their own); a CI that excludes 0.5 separates the two.  In the JSON
-  (``probability_of_improvement``), ``DIR/report/improvement.csv`` and, for up to 8
-  settings, the table.
-
-**Stratified bootstrap.**  Agarwal et al. resample runs *within each stratum* -- each
-task, or here each setting -- independently and with replacement, so every bootstrap
-replicate keeps each stratum's number of runs and no stratum borrows runs from another.
-A setting's statistic depends only on its own seeds, so its interval is the bootstrap
-with that setting as the single stratum: its seeds are resampled with replacement
-(``scipy.stats.bootstrap``, percentile method, ``n_resamples`` replicates,
-``rng=np.random.default_rng(seed)``, one call per setting), and one setting's interval
-does not change when settings are added to or removed from the sweep.  The whole
-evaluation is one task (the lesion distribution), so there are no task strata to add.
-
-Figures in ``DIR/report/``: ``success_vs_env_steps.png`` (per setting, the IQM over
-seeds of the evaluation success rate at each evaluation point, the band spanning the
-minimum to the maximum seed; one panel per group of static choices),
-``final_success.png`` (final-success IQM with its 95 % CI as error bars, in rank order),
-``performance_profile.png`` (per setting, the fraction of its runs whose final success
-exceeds tau, for tau in [0, 1]; Agarwal et al.'s performance profile, without bands).
-``DIR/report/summary.csv`` holds one row per setting in rank order; with ``--criterion
-default``, ``DIR/report/default_criterion.csv`` one row per run: its final evaluation on
-its own criterion and on the default task.
+Input is ``DIR/results.csv`` written by ``lapjax sweep``.  Per setting (every setting
+column except ``seed_offset``; its runs are its seeds), following Agarwal et al. (2021):
+final success and env steps to target as IQMs with stratified-bootstrap 95 % CIs
+(:mod:`lapjax.report.stats`; a seed that never reaches the target is censored, ``+inf``,
+never dropped), a ranking, and the probability of improvement of every pair.  What is
+computed, how, and every output file: docs/SWEEP_REPORT.md.
 """
 
 from __future__ import annotations

@@ -2,51 +2,17 @@
 
 A sweep file names a ``preset``, the number of ``seeds``, fixed overrides ``[set]``, a
 ``[grid]`` of numeric hyperparameters (one vmapped axis: every grid point x every seed is
-a *run* of one compiled program) and ``[static]`` lists of static choices (descriptor,
-reward, hidden sizes, num_envs, total_steps ...: their Cartesian product is the set of
-*groups*, one compiled program each).  A ``[zip]`` table holds numeric keys that vary
-together instead of crossed: equal-length lists, value ``i`` of each making point ``i``
-of one more vmapped axis, crossed with the ``[grid]`` and innermost after all its keys
-(``SweepSpec.axes``)::
-
-    preset = "fast"
-    seeds = 5
-    [set]
-    total_steps = 200000
-    [grid]
-    actor_lr = [3e-4, 1e-3]
-    [zip]
-    "env.tol_fixed_point" = [0.005, 0.002]
-    "env.tol_tip" = [0.005, 0.002]
-    [static]
-    descriptor = ["paper20", "fine"]
-    hidden = [[128, 128], [256, 256]]
-
-Rules (refused with :class:`lapjax.errors.InputError` naming the key): only those six
-top-level keys; ``preset`` is required; every key of the four tables is a known setting
-key (``lapjax.train.presets``) and appears in one table only; ``[grid]`` and ``[zip]`` hold numeric keys
-(``NUMERIC`` or ``env.<field>``), each a non-empty list of numbers (in ``[zip]`` all of
-one length); ``[static]`` holds
-static keys (``STATIC`` except ``seeds``, which is the top-level key), each a non-empty
-list of distinct choices -- a numeric key is refused there, since its values belong on the
-vmapped axis of one program, not in separate compiled groups; ``hidden = [128, 256]``
-are two choices, ``(128,)`` and ``(256,)``.  Every group's resolved setting is validated
-(with every grid value) before anything is compiled.  Groups are numbered ``g000, g001,
-...`` in the product order of the ``[static]`` keys as written.
-
-:func:`run_sweep` writes::
-
-    DIR/sweep.json          the spec and every group's resolved setting
-    DIR/groups/gNNN/        each group a normal run directory (lapjax.runs.driver): run.json,
-                            metrics.csv, eval.csv, summary.json, curves.png, checkpoints/
-    DIR/results.csv         one row per run x evaluation point (RESULT_FIELDS below)
-    DIR/metrics.csv         every group's per-episode rows, a ``group`` column first
-
-Rerunning the same sweep into the same DIR resumes it: finished groups (``summary.json``
-written) are skipped, an interrupted group continues from its last checkpoint
-(:func:`lapjax.runs.driver.run_training` with ``resume``), and the files end exactly as an
-uninterrupted sweep's.  Runs are laid over every device of every process
+a *run* of one compiled program), a ``[zip]`` of numeric keys that vary together (one more
+vmapped axis) and ``[static]`` lists of static choices (their Cartesian product is the set
+of *groups*, one compiled program each).  A bad key is refused with
+:class:`lapjax.errors.InputError` naming it, and every group's resolved setting is
+validated before anything is compiled.  :func:`run_sweep` writes ``DIR/sweep.json``,
+``DIR/groups/gNNN/`` (each a run directory), ``DIR/results.csv`` and ``DIR/metrics.csv``;
+rerunning it into the same DIR resumes.  Runs are laid over every device of every process
 (:func:`lapjax.runs.devices.run_mesh`).
+
+The file's rules with an example, the files written, and how a resumed sweep ends exactly
+as an uninterrupted one: docs/CONTRACTS.md, "Sweeps"; a tutorial: docs/sweeps.md.
 """
 
 from __future__ import annotations

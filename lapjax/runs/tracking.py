@@ -5,52 +5,14 @@ the same flag of ``lapjax sweep`` log every run of the program (grid point x see
 series of its own.  Everything is written on the host, once per chunk, after the chunk's
 checkpoint, from what :func:`lapjax.runs.driver.run_training` already gathers (the
 ``metrics.csv`` / ``eval.csv`` rows and the chunk's per-iteration losses): nothing is
-added to the jitted loop.  The x axis is the run's env steps (as in the CSVs).
-
-Series of every run:
-
-* ``train/episode_return``, ``train/success``, ``train/steps_to_target``: the mean over
-  the training episodes that ended in a window of the chunk (each chunk is cut into at
-  most :data:`WINDOWS` equal windows of iterations; the point is at the window's last
-  env step; a window in which no episode ended has no point);
-* ``loss/critic``, ``loss/actor``, ``q/mean``: the mean over the window's iterations that
-  made gradient updates (the program's per-iteration means, ``ChunkOut``);
-* ``eval/success_rate``, ``eval/median_steps_to_target``, ``eval/p90_steps_to_target``,
-  ``eval/median_min_steps``, ``eval/median_ratio_to_min`` (median steps to target / the
-  IK minimum), ``eval/p90_ratio_to_min``, ``eval/mean_total_reward``: every evaluation
-  (the eval.csv row);
-* the settings (every setting key, the run's grid values, ``seed``, ``run``): TensorBoard
-  hparams, the W&B run config.
-
-Where:
-
-* TensorBoard (tensorboardX, no TensorFlow): ``DIR/tb/<run>/`` for ``lapjax train --out
-  DIR``, ``DIR/tb/<group>/<run>/`` for a sweep, ``<run>`` = ``run000_seed0`` or
-  ``run001_actor_lr=0.001_seed0``; view with ``tensorboard --logdir DIR/tb``.
-* W&B: one W&B run per lapjax run, project ``$WANDB_PROJECT`` (default ``lapjax``),
-  files under ``$WANDB_DIR`` (default ``DIR``); W&B group = the run directory's name
-  (train) or ``<sweep dir name>/<group>`` (sweep), job type = the grid point
-  (``actor_lr=0.001``, or ``seeds``).  Mode: ``WANDB_MODE`` when set (``offline``,
-  ``online``, ``disabled``); otherwise online when an API key is configured
-  (``WANDB_API_KEY``, ``wandb login``'s netrc entry, ``WANDB_IDENTITY_TOKEN_FILE``) and
-  **offline** when none is (it never prompts; ``wandb sync DIR/wandb/offline-run-*``
-  uploads later).  The W&B run ids are kept in ``DIR/tracking.json``.
-
-Resume (``--resume``, a rerun sweep): a run's series continue in the same TensorBoard
-directory and the same W&B run ids; only points beyond the checkpoint the training
-resumes from are logged (``resume_env_steps``, the env steps of that checkpoint), and the
-TensorBoard writer opens with ``purge_step`` just past it, so anything a killed process
-wrote later is discarded by TensorBoard's readers (and by :func:`read_scalars`).  A fresh
-start into a directory that still holds event files (retrained from scratch) purges
-them all (``purge_step`` 0) and writes new ones.  A W&B step logged twice is dropped by
-W&B itself (steps must increase).
-
-Both packages are the optional ``track`` extra (``pip install 'lapjax[track]'``); a
-missing one is an :class:`~lapjax.errors.InputError` naming it (exit code 2).
+added to the jitted loop.  The x axis is the run's env steps (as in the CSVs).  Both
+packages are the optional ``track`` extra (``pip install 'lapjax[track]'``); a missing one
+is an :class:`~lapjax.errors.InputError` naming it (exit code 2).
 
 Interface (what the driver calls, process 0 only): :class:`Tracker` ``start(record, *,
 resume_env_steps)``, ``log_chunk(env_steps, metric_rows, eval_rows, chunk_out)``,
-``close(ok)``; :func:`make` builds one from the ``--log`` names.
+``close(ok)``; :func:`make` builds one from the ``--log`` names.  The series, where they
+are written, W&B's mode and how a resume continues them: docs/CONTRACTS.md, "Tracking".
 """
 
 from __future__ import annotations

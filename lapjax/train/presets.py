@@ -3,25 +3,16 @@
 A *setting* is one flat ``dict`` of ``key -> value``; every key, its kind, range, default
 and destination is declared once in the settings table, :mod:`lapjax.train.settings`
 (which also validates).  A preset is the paper's setting (the table's defaults) with
-some keys changed.
+some keys changed.  Three presets (:data:`PRESETS`):
 
-Three presets (:data:`PRESETS`):
-
-* ``paper``: the paper's DDPG verbatim (docs/MODEL.md §7); budget 2000 episodes x 600 steps
-  taken as its upper bound, 1.2M env steps per seed (episodes end early on success);
+* ``paper``: the paper's DDPG verbatim (docs/MODEL.md, "The learner"), 1.2M env steps a seed;
 * ``fast``: TD3, 128x128, 64 envs with one update per vector step (update-to-data 1/64),
   Gaussian noise, γ 0.95, the ``fine`` descriptor, 2.4M env steps; the wall-time preset;
-* ``efficient``: ``fast``'s TD3 at 16 envs with hindsight relabeling (``replay = "her"``,
-  ``her_ratio`` 0.8, :mod:`lapjax.agents.her`), 3-step returns (``n_step`` 3), LayerNorm
-  critics, update-to-data ratio 4 (64 updates per vector step of 16 envs), the discount
-  rising from 0.9 to 0.95 over the run (``gamma_gap_final`` 0.5: the gap 1 - γ falls
-  linearly to half), 128x128, the Polyak-averaged actor evaluated (``eval_actor =
-  "target"``), the ``"log"`` reward (:mod:`lapjax.env.rewards`) with an action cost
-  (``env.action_cost`` 0.05), 50k env steps (2,000 of warm-up); the sample-efficiency
-  preset (``lapjax bench sample-efficiency``).
+* ``efficient``: ``fast``'s TD3 at 16 envs with hindsight relabeling, 3-step returns,
+  LayerNorm critics, update-to-data 4, γ rising from 0.9 to 0.95, the ``"log"`` reward with
+  an action cost, 50k env steps; the sample-efficiency preset (each key: :data:`EFFICIENT`).
 
-What each was measured at, what was tried before it and with which command:
-``docs/results/presets.md``.
+In words: docs/learners.md; what each was measured at and tried before: docs/results/presets.md.
 """
 
 from __future__ import annotations
@@ -70,8 +61,8 @@ FAST: dict = {
 EFFICIENT: dict = {
     **FAST,
     "num_envs": 16,
-    "gamma": 0.9,  # 0.98 until 2026-12-22 (docs/results/cheap_learning.md §13)
-    "gamma_gap_final": 0.5,  # γ 0.9 -> 0.95 over the run; constant until 2026-12-24 (§15)
+    "gamma": 0.9,  # earlier discounts and ratios: docs/results/presets.md
+    "gamma_gap_final": 0.5,  # γ 0.9 -> 0.95 over the run
     "reward": "log",  # the paper reward on a log-distance scale (lapjax.env.rewards)
     "env.action_cost": 0.05,  # - 0.05 * mean(a^2) per step: damps the +a/-a chatter at the goal
     "replay": "her",
@@ -79,7 +70,7 @@ EFFICIENT: dict = {
     "layer_norm": True,
     "eval_actor": "target",
     "hidden": (128, 128),
-    "updates_per_iter": 64,  # 16 envs: update-to-data ratio 4 (2 until 2026-12-24, §14-15)
+    "updates_per_iter": 64,  # 16 envs: update-to-data ratio 4
     "n_step": 3,  # 3-step returns over the stored episode, for the relabeled goal too
     "warmup_steps": 2_000,
     "buffer_size": 100_000,

@@ -4,17 +4,9 @@ A *setting* is one flat ``dict`` of ``key -> value`` (:mod:`lapjax.train.presets
 key is one :class:`Key` row of :data:`KEYS`: its kind (``static``: part of the compiled
 program; ``numeric``: an array leaf of ``HParams``, sweepable as a vmapped axis; ``env``:
 an :class:`~lapjax.env.laparoscope.EnvParams` field set as ``env.<field>``), its type and
-range, its default (the paper's value, docs/MODEL.md §7) and where it goes:
-
-* ``env``: the static env (:func:`lapjax.train.program.build_env`);
-* ``network``: :class:`lapjax.agents.ddpg.NetworkSpec`;
-* ``config``: :class:`lapjax.train.program.TrainConfig`;
-* ``update``: :class:`lapjax.agents.ddpg.UpdateHParams`;
-* ``hparams``: :class:`lapjax.train.program.HParams`;
-* ``budget``: env steps, chunks and evaluation cadence (:func:`~lapjax.train.program.budget`);
-* ``runs``: the run table (seeds) and evaluation (lesions, which actor);
-* ``envparams``: :class:`~lapjax.env.laparoscope.EnvParams` (the ``env.<field>`` keys;
-  their defaults are ``EnvParams.create``'s).
+range, its default (the paper's value, docs/MODEL.md, "The learner") and where it goes
+(``Key.dest``: ``env``, ``network``, ``config``, ``update``, ``hparams``, ``budget``,
+``runs`` or ``envparams``; what each feeds: docs/CONTRACTS.md, "Training").
 
 :func:`validate` checks a setting against the table (one line per bad value, as
 :class:`lapjax.errors.InputError`) and then the rules that tie keys together
