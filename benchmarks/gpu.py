@@ -185,7 +185,7 @@ def _f(x, spec=",.0f", none="-"):
 
 
 def table(rep: dict) -> str:
-    """The Markdown table of a report (what goes into the README)."""
+    """The Markdown table of a report (what goes into docs/gpu.md)."""
     s = rep["sections"]
     info = (s["info"].get("result") or {})
     devs = info.get("devices") or [{}]

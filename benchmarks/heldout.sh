@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# The held-out table of README "Results: sample efficiency": every method in one
-# `lapjax bench sample-efficiency` invocation, trained on seeds never used while tuning
-# (100 ...) and scored on lesion seed 1. Each method has its own seed count, evaluation
+# The validation table (docs/benchmarks.md): every method in one
+# `lapjax bench sample-efficiency` invocation, trained on the validation seeds (100 ...)
+# and scored on lesion seed 1.  These seeds helped choose the efficient preset, so they
+# are a validation split, not a test. Each method has its own seed count, evaluation
 # interval and budget; the brax SAC and SB3 peers run 5 seeds where their CPU cost forces
 # it. A method whose result file in OUT records its current settings and this protocol
 # is reused, so an interrupted run loses at most the method it was running.

@@ -3,7 +3,7 @@
 One benchmark invocation runs every method with its own seed count, evaluation interval
 and budget (``--seeds-of``, ``--eval-every-of``, ``--budget-of``: a peer may run 5 seeds
 where its CPU cost forces it) into one directory; this script writes its ``results.json``
-and ``curves.csv`` as the README's table (several directories side by side if given):
+and ``curves.csv`` as the table of docs/benchmarks.md (several directories side by side):
 
     python benchmarks/heldout_table.py docs/results/heldout --png docs/img/heldout_methods.png
 

@@ -8,7 +8,7 @@ tests/test_checkpoint.py's uninterrupted tiny run (the fast preset's TD3, ring b
 (hindsight relabeling with 3-step returns as ``efficient``; the paper's DDPG), ``sweep``
 is tests/test_sweep.py's one-device sweep (2 groups x 3 grid points).
 
-The bytes hold on one machine, backend and software version (README "What is and is
+The bytes hold on one machine, backend and software version (docs/reproducibility.md, "What is and is
 not bit-reproducible"): ``tests/golden/ENV.json`` records where they were written (jax,
 jaxlib, the CPU model and its vector extensions); elsewhere the comparison is skipped
 with a line saying why.  ``LAPJAX_UPDATE_GOLDEN=1`` writes the files and ``ENV.json``
