@@ -8,7 +8,8 @@ is recorded as ``"timeout"``; the benchmarks skip, and list, the cases that woul
 1. ``info``: ``lapjax info --json``;
 2. ``env``: ``lapjax bench env`` (1 .. 1M envs on an accelerator);
 3. ``learner_paper``, ``learner_fast``, ``learner_efficient``: ``lapjax bench learner``
-   at each preset's size and update ratio for 1 .. 1024 vmapped seeds, with the
+   at each preset's size and update ratio for 1 .. 1024 vmapped seeds (the efficient size
+   for every agent: DDPG/TD3, SAC, CrossQ), with the
    throughput as runs of 100k env steps per hour (how many agents x 100k env steps the
    GPU trains per hour at that seed count);
 4. ``paper_protocol``: ``lapjax train --preset paper`` (10 seeds, evaluation every 120k
@@ -47,10 +48,11 @@ PAPER_FULL_STEPS = 2000 * 600  # the paper's budget per seed (an upper bound: ep
 
 # time slices (s) of the full run; they sum to 570 s so the whole script stays under 10 min
 SLICES = {"info": 30, "env": 50, "learner_paper": 95, "learner_fast": 70,
-          "learner_efficient": 75, "paper_protocol": 115, "fast_to_95": 90, "sweep": 45}
+          "learner_efficient": 120, "paper_protocol": 70, "fast_to_95": 90, "sweep": 45}
 assert sum(SLICES.values()) == 570
 SMALL_SLICES = {k: 300 for k in SLICES}  # the CPU smoke run: generous, it is not timed
 GRACE_S = 30  # after Ctrl-C, before a kill
+AGENTS = "ddpg,sac,crossq"  # learner_efficient: every agent's step at the efficient size
 
 
 def _commands(small: bool, out: Path, sl: dict) -> dict:
@@ -67,7 +69,7 @@ def _commands(small: bool, out: Path, sl: dict) -> dict:
             "learner_fast": ["bench", "learner", "--networks", "fast", "--small", "--seeds", "1",
                              "--iters", "2", "--json"] + lim("learner_fast"),
             "learner_efficient": ["bench", "learner", "--networks", "efficient", "--small",
-                                  "--seeds", "1", "--iters", "2", "--json"]
+                                  "--agents", AGENTS, "--seeds", "1", "--iters", "2", "--json"]
             + lim("learner_efficient"),
             # 2048 steps in 2 chunks of 1024 (16 steps of 64 envs): one chunk program
             "fast_to_95": ["bench", "sample-efficiency", "--methods", "fast", "--smoke", "--seeds",
@@ -82,7 +84,8 @@ def _commands(small: bool, out: Path, sl: dict) -> dict:
         "env": ["bench", "env", "--json", "-"],
         "learner_paper": ["bench", "learner", "--networks", "paper", "--json"] + lim("learner_paper"),
         "learner_fast": ["bench", "learner", "--networks", "fast", "--json"] + lim("learner_fast"),
-        "learner_efficient": ["bench", "learner", "--networks", "efficient", "--json"]
+        "learner_efficient": ["bench", "learner", "--networks", "efficient", "--agents", AGENTS,
+                              "--json"]
         + lim("learner_efficient"),
         "fast_to_95": ["bench", "sample-efficiency", "--methods", "fast", "--seeds", "4",
                        "--eval-every", "200000", "--out", str(out / "fast_to_95"), "--no-plot",
@@ -207,7 +210,8 @@ def table(rep: dict) -> str:
                              f"{_f(rate.get(('python-loop', n)))} steps/s |")
         elif name.startswith("learner"):
             for r in res.get("cases", []):
-                lines.append(f"| learner | {r['network']} {tuple(r['hidden'])}, {r['seeds']} seeds | "
+                lines.append(f"| learner | {r['network']} {r.get('agent', 'ddpg')} "
+                             f"{tuple(r['hidden'])}, {r['seeds']} seeds | "
                              f"{_f(r.get('env_steps_per_s'))} | {_f(r.get('updates_per_s'))} | "
                              + (r["error"] if "error" in r else
                                 f"{_f(r.get('runs_of_100k_per_hour'), ',.1f')} runs of 100k env steps "

@@ -81,3 +81,22 @@ def test_the_checker_sees_an_upward_import(tmp_path):
     got = imports(src)
     assert got == [(2, "lapjax.runs.driver"), (3, "lapjax.errors")]
     assert layer_of("lapjax.runs.driver") > layer_of("lapjax.model.planner")
+
+
+#: the agents package's modules the loop may use: the protocol, the registry and the
+#: replay buffers (HER, ring) -- no agent
+LOOP_MAY_IMPORT = {"lapjax.agents", "lapjax.agents.base", "lapjax.agents.registry",
+                   "lapjax.agents.her", "lapjax.agents.replay"}
+
+
+def test_the_training_loop_imports_no_agent_module():
+    """lapjax/train/ (the loop, its settings and presets) reaches agents only through
+    lapjax.agents.registry, so adding an agent edits nothing there."""
+    bad = []
+    for path in sorted((PKG / "train").rglob("*.py")):
+        for line, mod in imports(path):
+            if mod.startswith("lapjax.agents") and mod not in LOOP_MAY_IMPORT:
+                bad.append(f"{path.relative_to(PKG.parent)}:{line}: {mod}")
+    assert not bad, bad
+    # the check sees real imports: program.py's of the registry
+    assert any(m == "lapjax.agents.registry" for _, m in imports(PKG / "train" / "program.py"))

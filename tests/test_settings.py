@@ -27,8 +27,14 @@ def test_docs_inputs_tables_are_the_table():
 
 def test_destinations_are_the_dataclass_fields():
     fields = lambda cls: [f.name for f in dataclasses.fields(cls)]  # noqa: E731
-    assert set(settings.keys_to("network")) == set(fields(NetworkSpec)) - {"bn_momentum"}
-    assert set(settings.keys_to("update")) == set(fields(UpdateHParams))
+    assert set(settings.keys_to("network", "ddpg")) == (
+        set(fields(NetworkSpec)) - {"bn_momentum"} | {"exploration"})
+    assert set(settings.keys_to("update", "ddpg")) == set(fields(UpdateHParams))
+    from lapjax.agents import registry
+    for agent in settings.AGENTS:  # every agent's numeric struct is its update rows
+        cls = registry.module(agent).HParams
+        assert set(settings.keys_to("update", agent)) == set(fields(cls)), agent
+    assert set(settings.AGENTS) == set(registry.names())
     assert set(settings.keys_to("config")) <= set(fields(program.TrainConfig))
     assert set(settings.keys_to("hparams")) == set(fields(program.HParams)) - {
         "update", "horizon", "env", "frozen"}
@@ -61,7 +67,7 @@ def _other(key: settings.Key):
     return {"tau": 0.5, "gamma": 0.5, "ou_theta": 0.5}.get(key.name, 0.25)
 
 
-@pytest.mark.parametrize("name", settings.keys_to("network") + settings.keys_to("config"))
+@pytest.mark.parametrize("name", settings.keys_to("network", "ddpg") + settings.keys_to("config"))
 def test_a_static_key_goes_where_the_table_says(name):
     key = settings.TABLE[name]
     v = _other(key)
@@ -71,11 +77,12 @@ def test_a_static_key_goes_where_the_table_says(name):
     if name == "n_step":
         s["replay"] = "her"
     cfg = program.build_config(s)
-    where = cfg.network if key.dest == "network" else cfg
+    where = cfg if key.dest != "network" else cfg.network if name == "exploration" else \
+        cfg.network.network
     assert getattr(where, name) == v
 
 
-@pytest.mark.parametrize("name", settings.keys_to("update") + settings.keys_to("hparams"))
+@pytest.mark.parametrize("name", settings.keys_to("update", "ddpg") + settings.keys_to("hparams"))
 def test_a_numeric_key_goes_where_the_table_says(name):
     from lapjax.train.program import build_env
 

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from lapjax.agents.ddpg import NetworkSpec, UpdateHParams
+from lapjax.agents.ddpg import DDPGSpec, NetworkSpec, UpdateHParams
 from lapjax.train.evaluation import eval_keys, summarize_eval
 from lapjax.train import program
 from lapjax.train.program import HParams, TrainConfig, make_train
@@ -30,9 +30,10 @@ def _hp(env, B, lrs=None, taus=None):
 
 # One toy configuration for every toy test: one trace/compile of init, chunk and evaluate
 # per batch size (1 and 3), shared through the module-scoped ``toy`` fixture.
-CFG = TrainConfig(network=NetworkSpec(hidden=(64, 64), action_layer=0, batch_norm=False,
-                                      init="lecun", td3=True, policy_delay=2),
-                  exploration="gaussian", num_envs=16, batch_size=128, buffer_size=20000,
+NET = NetworkSpec(hidden=(64, 64), action_layer=0, batch_norm=False, init="lecun", td3=True,
+                  policy_delay=2)
+CFG = TrainConfig(network=DDPGSpec(NET, exploration="gaussian"), num_envs=16,
+                  batch_size=128, buffer_size=20000,
                   replay="ring", updates_per_iter=2, warmup_steps=512, chunk_iters=50,
                   n_chunks=1)
 EVAL_LEN = 40

@@ -26,6 +26,9 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from lapjax.agents.base import (  # noqa: F401  (re-exported: tests and old imports)
+    ActContext, Schedule, Transition, all_finite, cosine_scale, linear_scale, warmup)
+
 Array = jax.Array
 PyTree = Any
 
@@ -167,16 +170,6 @@ class Critics(nn.Module):
 
 
 # --------------------------------------------------------------------------- state
-
-
-class Transition(NamedTuple):
-    """One stored transition; ``discount_mask`` = 0 on true termination only."""
-
-    obs: Array
-    action: Array
-    reward: Array
-    next_obs: Array
-    discount_mask: Array
 
 
 @struct.dataclass
@@ -399,20 +392,6 @@ def linear_epsilon(episode: Array, eps_start: Array, eps_end: Array,
     return eps_start + frac * (eps_end - eps_start)
 
 
-def cosine_scale(progress: Array, final: Array) -> Array:
-    """Cosine annealing factor from 1 at ``progress = 0`` to ``final`` at 1 (then held);
-    the same curve as ``optax.cosine_decay_schedule(1, decay_steps, alpha=final)``, but
-    on a traced progress fraction so ``final`` can be a vmapped hyperparameter."""
-    p = jnp.clip(progress, 0.0, 1.0)
-    return final + (1.0 - final) * 0.5 * (1.0 + jnp.cos(jnp.pi * p))
-
-
-def linear_scale(progress: Array, final: Array) -> Array:
-    """Linear annealing factor from 1 at ``progress = 0`` to ``final`` at 1 (then held)."""
-    p = jnp.clip(progress, 0.0, 1.0)
-    return 1.0 + p * (final - 1.0)
-
-
 def explore(action: Array, key: Array, kind: str, eps: Array, noise_std: Array,
             noise: Array | None = None) -> Array:
     """Behaviour action from the deterministic one.
@@ -448,3 +427,85 @@ def ou_step(noise: Array, key: Array, theta: Array) -> Array:
     """
     a = 1.0 - theta
     return a * noise + jnp.sqrt(jnp.maximum(1.0 - a * a, 0.0)) * jax.random.normal(key, noise.shape)
+
+
+# --------------------------------------------------------------------------- the agent
+
+
+@dataclass(frozen=True)
+class DDPGSpec:
+    """The DDPG/TD3 agent's static choices: its networks and its behaviour noise."""
+
+    network: NetworkSpec = NetworkSpec()
+    exploration: str = "eps"  # "eps" | "gaussian" | "ou"
+
+    @property
+    def hidden(self) -> tuple[int, ...]:
+        return self.network.hidden
+
+
+class DDPGAgent:
+    """DDPG/TD3 behind the agent protocol (:mod:`lapjax.agents.base`): the actor's
+    action with eps-greedy, Gaussian or OU noise, and :meth:`DDPG.update` with the TD3
+    policy delay taken from the update counter."""
+
+    HParams = UpdateHParams
+
+    def __init__(self, obs_size: int, action_size: int, spec: DDPGSpec):
+        self.spec, self.core = spec, DDPG(obs_size, action_size, spec.network)
+        self.uses_noise = spec.exploration == "ou"  # per-env noise state, redrawn at reset
+
+    def init(self, key: Array, hp: UpdateHParams) -> AgentState:
+        return self.core.init(key, hp)
+
+    def act(self, state: AgentState, obs: Array, key: Array, loop_hp, ctx: ActContext):
+        mu = self.core.policy(state.actor, obs)
+        eps = linear_epsilon(ctx.episodes.astype(jnp.float32), loop_hp.eps_start,
+                             loop_hp.eps_end, loop_hp.eps_decay_episodes)
+        noise_std = loop_hp.noise_std * linear_scale(ctx.progress, loop_hp.noise_final)
+        noise = ctx.noise
+        if self.spec.exploration == "ou":
+            key, k_ou = jax.random.split(key)
+            noise = ou_step(noise, k_ou, loop_hp.ou_theta)
+        action = explore(mu, key, self.spec.exploration, eps, noise_std, noise)
+        return warmup(action, key, ctx.warm), noise, eps
+
+    def update(self, state: AgentState, batch: Transition, hp: UpdateHParams,
+               sched: Schedule, key: Array, step: Array):
+        upd = hp.replace(actor_lr=hp.actor_lr * sched.lr_scale,
+                         critic_lr=hp.critic_lr * sched.lr_scale, gamma=sched.gamma)
+        delay = self.spec.network.policy_delay
+        do_actor = True if delay == 1 else (step % delay) == 0
+        return self.core.update(state, batch, upd, key, do_actor)
+
+    def policy(self, params: PyTree, obs: Array) -> Array:
+        return self.core.policy(params, obs)
+
+    @staticmethod
+    def eval_params(state: AgentState, which: str) -> PyTree:
+        """The online actor, or its Polyak-averaged target copy (``"target"``)."""
+        return state.target_actor if which == "target" else state.actor
+
+    def finite(self, state: AgentState, info: dict) -> Array:
+        return all_finite(info, state.actor, state.critic)
+
+
+def make(obs_size: int, action_size: int, spec: DDPGSpec) -> DDPGAgent:
+    return DDPGAgent(obs_size, action_size, spec)
+
+
+HParams = UpdateHParams
+eval_params = DDPGAgent.eval_params
+_NETWORK_KEYS = ("hidden", "action_layer", "batch_norm", "init", "td3", "policy_delay",
+                 "layer_norm", "action_smoothing")
+
+
+def spec_from_settings(settings: dict) -> DDPGSpec:
+    """The spec of a resolved setting (``lapjax.train.settings.resolved``); ``{}``: the
+    defaults.  ``agent = td3`` is DDPG with ``td3`` on."""
+    net = {k: settings[k] for k in _NETWORK_KEYS if k in settings}
+    if settings.get("agent") == "td3":
+        net["td3"] = True
+    if "hidden" in net:
+        net["hidden"] = tuple(net["hidden"])
+    return DDPGSpec(NetworkSpec(**net), settings.get("exploration", "eps"))

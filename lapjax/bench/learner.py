@@ -44,6 +44,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "1,8,32,128,512,1024 on an accelerator)")
     p.add_argument("--networks", default=",".join(NETWORKS),
                    help="paper,fast,efficient (default all three)")
+    p.add_argument("--agents", default="ddpg",
+                   help="comma-separated agents (lapjax.agents.registry: ddpg,td3,sac,crossq), "
+                        "each at every network size (default ddpg: the sizes' own learner)")
     p.add_argument("--iters", type=int, default=20, help="timed iterations per case")
     p.add_argument("--time-limit", type=float, default=None, metavar="S",
                    help="skip the remaining cases once S seconds would be passed (a case is "
@@ -73,18 +76,20 @@ def _is_oom(e: Exception) -> bool:
     return "RESOURCE_EXHAUSTED" in str(e) or "out of memory" in str(e).lower()
 
 
-def _case(name: str, settings: dict, seeds: int, iters: int) -> dict:
+def _case(name: str, settings: dict, seeds: int, iters: int, agent: str = "ddpg") -> dict:
     import jax
     import jax.numpy as jnp
 
     from lapjax.train import presets, program
 
-    s = presets.apply_overrides(settings, {"seeds": seeds, "warmup_steps": 0,
-                                           "chunk_steps": iters * settings["num_envs"]})
+    over = {"seeds": seeds, "warmup_steps": 0, "chunk_steps": iters * settings["num_envs"]}
+    if agent != "ddpg":
+        over["agent"] = agent
+    s = presets.apply_overrides(settings, over)
     env, cfg, prog = program.program_for(s)
     runs = program.run_table(s, [{}])
     hp = program.build_hparams(s, env, runs)
-    row = {"network": name, "hidden": list(cfg.network.hidden), "batch": cfg.batch_size,
+    row = {"network": name, "agent": agent, "hidden": list(cfg.network.hidden), "batch": cfg.batch_size,
            "num_envs": cfg.num_envs, "buffer_size": cfg.buffer_size, "seeds": seeds}
     try:
         t0 = time.time()
@@ -131,7 +136,7 @@ def _replay_case(kind: str, seeds: int, size: int = 200_000, n: int = 16) -> dic
 
 
 def format_row(r: dict) -> str:
-    head = (f"{r['network']:>9} {str(tuple(r['hidden'])):>16} batch {r['batch']:>4} "
+    head = (f"{r['network']:>9} {r.get('agent', 'ddpg'):>6} {str(tuple(r['hidden'])):>16} batch {r['batch']:>4} "
             f"envs {r['num_envs']:>3} seeds {r['seeds']:>5}: ")
     if "error" in r:
         return head + r["error"]
@@ -150,6 +155,9 @@ def run(args) -> int:
     seed_list = (_parse_list(args.seeds, "--seeds") if args.seeds is not None
                  else list(default_seeds(backend)))
     networks = _parse_list(args.networks, "--networks", NETWORKS)
+    from lapjax.agents import registry
+
+    agents = _parse_list(args.agents, "--agents", registry.names())
     if args.iters < 1:
         raise InputError(f"--iters: got {args.iters}, allowed >= 1")
     if args.time_limit is not None and args.time_limit <= 0:  # before anything is printed
@@ -163,12 +171,12 @@ def run(args) -> int:
         base = presets.preset(name)
         if args.small:
             base = presets.apply_overrides(base, SMALL[name])
-        for seeds in seed_list:
+        for agent, seeds in ((a, n) for a in agents for n in seed_list):
             if args.time_limit is not None and time.time() - t_start + last > args.time_limit:
-                skipped.append({"network": name, "seeds": seeds})
+                skipped.append({"network": name, "agent": agent, "seeds": seeds})
                 continue
             t0 = time.time()
-            rows.append(_case(name, base, seeds, args.iters))
+            rows.append(_case(name, base, seeds, args.iters, agent))
             last = time.time() - t0
             print(format_row(rows[-1]), file=sys.stderr if args.json else sys.stdout, flush=True)
     cap = 4096 if args.small else 200_000
@@ -181,7 +189,7 @@ def run(args) -> int:
     else:
         if skipped:
             print(f"skipped for --time-limit {args.time_limit:g} s: "
-                  + ", ".join(f"{c['network']} x{c['seeds']}" for c in skipped))
+                  + ", ".join(f"{c['network']} {c['agent']} x{c['seeds']}" for c in skipped))
         for r in replay:
             print(f"replay {r['replay']:>4} x{r['seeds']} seeds, capacity {r['capacity']}: "
                   f"insert of 16 rows {r['insert_ms']:.2f} ms")

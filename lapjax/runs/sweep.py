@@ -183,6 +183,7 @@ def groups(spec: SweepSpec) -> list[dict]:
     out = []
     for choice in group_choices(spec):
         s = presets.apply_overrides(base, choice, flag="[static]")
+        table.check_agent_keys(spec.axes, table.value(s, "agent"), "[grid]")
         table.validate({**s, **spec.axes})  # every grid value against this group
         out.append(s)
     return out

@@ -120,6 +120,7 @@ def apply_overrides(base: dict, overrides: dict, flag: str = "--set") -> dict:
             raise InputError(f"{k}: got {v!r}, allowed one number ({flag}); a list of values "
                              "is a sweep: put it in a sweep file's [grid] (lapjax sweep)")
         s[k] = v
+    settings.check_agent_keys(overrides, settings.value(s, "agent"), flag)
     return settings.validate(s)
 
 

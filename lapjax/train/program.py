@@ -26,19 +26,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from lapjax.agents.ddpg import (
-    DDPG,
-    AgentState,
-    cosine_scale,
-    linear_scale,
-    ou_step,
-    NetworkSpec,
-    Transition,
-    UpdateHParams,
-    explore,
-    linear_epsilon,
-)
-from lapjax.agents import her
+from lapjax.agents import her, registry
+from lapjax.agents.base import ActContext, Schedule, Transition, cosine_scale
 from lapjax.train import settings as table
 from lapjax.agents.replay import make_buffer
 from lapjax.train.evaluation import (
@@ -53,10 +42,11 @@ PyTree = Any
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Static choices (network shape, buffer, schedule); hashable."""
+    """Static choices (the agent and its spec, buffer, schedule); hashable.  Validated
+    once at the boundary (:func:`lapjax.train.settings.validate`), not here."""
 
-    network: NetworkSpec = NetworkSpec()
-    exploration: str = "eps"  # "eps" | "gaussian" | "ou"
+    network: Any = None  # the agent's static spec (registry.spec); None: its default
+    agent: str = "ddpg"  # a name of lapjax.agents.registry
     num_envs: int = 1
     batch_size: int = 16
     buffer_size: int = 60_000
@@ -69,27 +59,6 @@ class TrainConfig:
     task_pool: int = 0  # >0: reset from a per-chunk pool of this many planned lesions
     n_step: int = 1  # replay "her": n-step returns over the stored episode (her.nstep_transitions)
     run_block: int = 1  # runs vmapped together; blocks of them in sequence (over_runs)
-
-    def __post_init__(self):
-        for name in ("num_envs", "batch_size", "buffer_size", "updates_per_iter",
-                     "update_every", "chunk_iters", "n_chunks", "n_step", "run_block"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name}: got {getattr(self, name)}, allowed >= 1")
-        if self.warmup_steps < 0:
-            raise ValueError(f"warmup_steps: got {self.warmup_steps}, allowed >= 0")
-        if self.buffer_size < self.num_envs:
-            raise ValueError(
-                f"buffer_size: got {self.buffer_size}, allowed >= num_envs ({self.num_envs})"
-            )
-        if self.replay not in ("brax", "ring", "her"):
-            raise ValueError(f"replay: got {self.replay!r}, allowed 'brax', 'ring' or 'her'")
-        if self.n_step > 1 and self.replay != "her":
-            raise ValueError(f"n_step: got {self.n_step} with replay {self.replay!r}, allowed 1 "
-                             "unless replay = her (it stores episodes in time order)")
-        if self.exploration not in ("eps", "gaussian", "ou"):
-            raise ValueError(
-                f"exploration: got {self.exploration!r}, allowed 'eps', 'gaussian' or 'ou'"
-            )
 
     @property
     def total_iters(self) -> int:
@@ -104,7 +73,7 @@ class TrainConfig:
 class HParams:
     """Numeric hyperparameters: every leaf may carry a vmapped batch axis."""
 
-    update: UpdateHParams
+    update: PyTree  # the agent's numeric hyperparameters (registry.hparams)
     eps_start: Array
     eps_end: Array
     eps_decay_episodes: Array
@@ -125,7 +94,7 @@ class HParams:
 class TrainState:
     """Full training state of one run (checkpointed as is)."""
 
-    agent: AgentState
+    agent: PyTree  # the agent's state (its init)
     buffer: PyTree
     env_state: PyTree  # brax State, leading axis num_envs
     ep_return: Array  # (num_envs,)
@@ -159,14 +128,15 @@ class Trainer(NamedTuple):
     init: Any
     chunk: Any
     evaluate: Any
-    agent: DDPG
+    agent: Any  # the agent object (lapjax.agents.base.Agent)
     config: TrainConfig
 
 
 class _Replay(NamedTuple):
     """A replay buffer as the training loop uses it (ring/brax transitions, or hindsight
     episodes): ``init(key)``, ``insert(buf, state, action, next_state, terminal, frozen)``,
-    ``sample(buf, hp, update_hp) -> (buf, Transition batch)``, and ``revert(old, new, now)``:
+    ``sample(buf, hp, gamma) -> (buf, Transition batch)`` (``gamma``: the n-step
+    returns' discount), and ``revert(old, new, now)``:
     ``old`` where ``now``, for a ``new`` that is ``old`` plus this iteration's insert (the
     ring and hindsight buffers select only the written rows and their counters; brax's
     queue, which may roll its storage on an insert, is selected whole)."""
@@ -192,11 +162,11 @@ def _hindsight_replay(cfg: TrainConfig, env) -> _Replay:
         achieved = jax.vmap(env.achieved_goal)(nxt.pipeline_state)
         return buffer.insert(buf, rows, achieved, nxt.done, keep=frozen)
 
-    def sample(buf, hp: HParams, upd: UpdateHParams):
+    def sample(buf, hp: HParams, gamma: Array):
         buf, s = buffer.sample(buf, hp.her_ratio)
         if cfg.n_step == 1:
             return buf, her.transitions(env, hp.env, s)
-        return buf, her.nstep_transitions(env, hp.env, buffer, buf, s, cfg.n_step, upd.gamma)
+        return buf, her.nstep_transitions(env, hp.env, buffer, buf, s, cfg.n_step, gamma)
 
     return _Replay(buffer.init, insert, sample, buffer.revert)
 
@@ -217,7 +187,7 @@ def _transition_replay(cfg: TrainConfig, env) -> _Replay:
         return buffer.insert_internal(buf, tr, keep=frozen) if masked else \
             buffer.insert_internal(buf, tr)
 
-    def sample(buf, hp: HParams, upd: UpdateHParams):
+    def sample(buf, hp: HParams, gamma: Array):
         return buffer.sample_internal(buf)
 
     if masked:
@@ -270,68 +240,51 @@ def _progress(i: Array, hp: HParams) -> Array:
     return i.astype(jnp.float32) / jnp.maximum(hp.horizon - 1.0, 1.0)
 
 
-def _behaviour(cfg: TrainConfig, agent: DDPG):
-    """``act(ts, i, hp, key) -> (action, epsilon, ou noise state)``: the actor's action
-    with the configured exploration, uniform random during warm-up."""
+def _behaviour(cfg: TrainConfig, agent):
+    """``act(ts, i, hp, key) -> (action, epsilon, noise state)``: the agent's behaviour
+    action (its exploration), uniform random during warm-up."""
 
     def act(ts: TrainState, i: Array, hp: HParams, k_act: Array):
-        mu = agent.policy(ts.agent.actor, ts.env_state.obs)
-        eps = linear_epsilon(ts.episodes.astype(jnp.float32), hp.eps_start, hp.eps_end,
-                             hp.eps_decay_episodes)
-        noise_std = hp.noise_std * linear_scale(_progress(i, hp), hp.noise_final)
-        noise = ts.noise
-        if cfg.exploration == "ou":
-            k_act, k_ou = jax.random.split(k_act)
-            noise = ou_step(noise, k_ou, hp.ou_theta)
-        action = explore(mu, k_act, cfg.exploration, eps, noise_std, noise)
+        warm = None
         if cfg.warmup_steps > 0:
             warm = i * cfg.num_envs < cfg.warmup_steps  # unbatched: iteration index only
-            rand = jax.random.uniform(jax.random.fold_in(k_act, 1), action.shape,
-                                      minval=-1.0, maxval=1.0)
-            action = jnp.where(warm, rand, action)
-        return action, eps, noise
+        ctx = ActContext(progress=_progress(i, hp), episodes=ts.episodes, noise=ts.noise,
+                         warm=warm)
+        action, noise, eps = agent.act(ts.agent, ts.env_state.obs, k_act, hp, ctx)
+        return action, jnp.asarray(eps, jnp.float32), noise
 
     return act
 
 
-def _finite(info: dict, agent_state) -> Array:
-    """An update's losses and the agent's new weights (actor and critic: the optimiser
-    and target states follow from them) are all finite; one reduction."""
-    total = sum(jnp.sum(x) for x in jax.tree.leaves((agent_state.actor, agent_state.critic))
-                if jnp.issubdtype(x.dtype, jnp.floating))  # inf or NaN anywhere -> not finite
-    return jnp.isfinite(info["critic_loss"] + info["actor_loss"]) & jnp.isfinite(total)
+LOGGED = ("critic_loss", "actor_loss", "q")  # the update info a chunk returns (ChunkOut)
 
 
-def _updates(cfg: TrainConfig, agent: DDPG, replay: _Replay):
+def _updates(cfg: TrainConfig, agent, replay: _Replay):
     """``phase(ts, hp, i, key, frozen) -> (ts, mean losses, frozen)``: the
-    ``updates_per_iter`` gradient updates of iteration ``i`` (learning rates on their
-    cosine schedule).  A non-finite loss or weight freezes the run: this and every later
-    update keep the last finite agent state (checked beside the optimiser's elementwise
-    update, where the check and the select are cheapest)."""
+    ``updates_per_iter`` gradient updates of iteration ``i`` on the run's schedules
+    (cosine learning rates, rising discount).  A non-finite loss or weight
+    (``agent.finite``) freezes the run: this and every later update keep the last
+    finite agent state -- the one place divergence is handled."""
 
     def phase(ts: TrainState, hp: HParams, i: Array, key: Array, frozen: Array):
         progress = _progress(i, hp)
-        lr_scale = cosine_scale(progress, hp.lr_final)
         # gamma_t = 1 - (1 - gamma) * linear_scale(progress, gamma_gap_final), written as
         # gamma + ... so that it is gamma bit for bit at gamma_gap_final = 1 (1 - (1 - g)
         # rounds for g < 0.5)
         gamma = hp.update.gamma
         gamma = gamma + (1.0 - gamma) * (1.0 - hp.gamma_gap_final) * progress
-        upd = hp.update.replace(actor_lr=hp.update.actor_lr * lr_scale,
-                                critic_lr=hp.update.critic_lr * lr_scale, gamma=gamma)
+        sched = Schedule(progress=progress, lr_scale=cosine_scale(progress, hp.lr_final),
+                         gamma=gamma)
+        first = (i // cfg.update_every) * cfg.updates_per_iter  # this phase's first update
 
         def one(carry, j):
             agent_state, buf, bad = carry
-            buf, batch = replay.sample(buf, hp, upd)
-            phase_i = i // cfg.update_every
-            do_actor = ((phase_i * cfg.updates_per_iter + j) % cfg.network.policy_delay) == 0
-            if cfg.network.policy_delay == 1:
-                do_actor = True
-            new, info = agent.update(agent_state, batch, upd, jax.random.fold_in(key, j),
-                                     do_actor)
-            bad = jnp.logical_or(bad, jnp.logical_not(_finite(info, new)))
+            buf, batch = replay.sample(buf, hp, sched.gamma)
+            new, info = agent.update(agent_state, batch, hp.update, sched,
+                                     jax.random.fold_in(key, j), first + j)
+            bad = jnp.logical_or(bad, jnp.logical_not(agent.finite(new, info)))
             agent_state = jax.tree.map(lambda a, b: jnp.where(bad, a, b), agent_state, new)
-            return (agent_state, buf, bad), info
+            return (agent_state, buf, bad), {k: info[k] for k in LOGGED}
 
         (agent_state, buf, bad), infos = jax.lax.scan(
             one, (ts.agent, ts.buffer, frozen), jnp.arange(cfg.updates_per_iter))
@@ -340,7 +293,7 @@ def _updates(cfg: TrainConfig, agent: DDPG, replay: _Replay):
 
     def none(ts, hp, i, key, frozen):
         z = jnp.zeros((), jnp.float32)
-        return ts, {"actor_loss": z, "critic_loss": z, "q": z}, frozen
+        return ts, {k: z for k in LOGGED}, frozen
 
     return phase, none
 
@@ -363,7 +316,8 @@ def make_train(config: TrainConfig, env) -> Trainer:
     (:func:`_hindsight_replay` or :func:`_transition_replay`), the behaviour action
     (:func:`_behaviour`), the resets (:func:`_resets`) and the update phase (:func:`_updates`)."""
     cfg, n = config, config.num_envs
-    agent = DDPG(env.observation_size, env.action_size, cfg.network)
+    spec = cfg.network if cfg.network is not None else registry.spec(cfg.agent, {})
+    agent = registry.build(cfg.agent, env.observation_size, env.action_size, spec)
     replay = _hindsight_replay(cfg, env) if cfg.replay == "her" else _transition_replay(cfg, env)
     v_reset = jax.vmap(env.reset_fn, in_axes=(None, 0))
     v_step = jax.vmap(env.step_fn, in_axes=(None, 0, 0))
@@ -391,7 +345,7 @@ def make_train(config: TrainConfig, env) -> Trainer:
         terminal = jnp.logical_and(done, jnp.logical_not(nxt.info["truncation"] > 0.5))
         buf = replay.insert(ts.buffer, ts.env_state, action, nxt, terminal, frozen)
         ep_return, ep_steps = ts.ep_return + nxt.reward, ts.ep_steps + 1
-        if cfg.exploration == "ou":  # a finished episode redraws its noise state
+        if getattr(agent, "uses_noise", False):  # a finished episode redraws its noise state
             noise = jnp.where(done[:, None], jax.random.normal(
                 jax.random.fold_in(k_reset, 7), noise.shape), noise)
         ts = ts.replace(
@@ -497,10 +451,16 @@ def build_config(settings: dict) -> TrainConfig:
     chunk_steps // num_envs`` iterations, ``n_chunks`` of them.  The exact budget (a
     shorter last chunk) is :func:`budget`; ``TrainConfig.total_iters`` is an upper bound."""
     b = budget(settings)
-    spec = NetworkSpec(**{k: table.value(settings, k) for k in table.keys_to("network")})
+    name = agent_of(settings)
     config = {k: table.value(settings, k) for k in table.keys_to("config")}
     config["run_block"] = run_block(settings)
-    return TrainConfig(network=spec, chunk_iters=b.chunk_iters, n_chunks=b.n_chunks, **config)
+    return TrainConfig(network=registry.spec(name, table.resolved(settings)), agent=name,
+                       chunk_iters=b.chunk_iters, n_chunks=b.n_chunks, **config)
+
+
+def agent_of(settings: dict) -> str:
+    """The setting's agent (``agent``; records written before the key: ``ddpg``)."""
+    return table.value(settings, "agent")
 
 
 #: ``run_block = 0`` (auto): the block of runs vmapped together on each backend.  CPU: 1
@@ -540,7 +500,8 @@ def build_hparams(settings: dict, env, runs: list[dict],
         return run[k] if k in run else table.value(settings, k)
 
     f32 = lambda k: jnp.asarray([val(r, k) for r in runs], jnp.float32)  # noqa: E731
-    upd = UpdateHParams(**{k: f32(k) for k in table.keys_to("update")})
+    name = agent_of(settings)
+    upd = registry.hparams(name, {k: f32(k) for k in table.keys_to("update", name)})
     B = len(runs)
     env_p = jax.tree.map(lambda x: jnp.broadcast_to(x, (B,) + jnp.shape(x)), env.params)
     fields = {k[4:] for k in settings if k.startswith("env.")}
@@ -659,11 +620,11 @@ def updates_at(settings: dict, env_steps: int) -> int:
 
 
 def policy_params(state: TrainState, settings: dict) -> PyTree:
-    """The actor variables that evaluation, ``lapjax evaluate`` and ``render`` use:
-    the online actor (``eval_actor = "online"``, default) or its Polyak-averaged
-    target copy (``"target"``, TD3's slowly moving average of the same weights)."""
-    agent = state.agent
-    return agent.target_actor if settings.get("eval_actor", "online") == "target" else agent.actor
+    """The policy parameters that evaluation, ``lapjax evaluate`` and ``render`` use:
+    the online actor (``eval_actor = "online"``, default) or the agent's Polyak-averaged
+    copy (``"target"``) where it keeps one (the agent's ``eval_params``)."""
+    return registry.module(agent_of(settings)).eval_params(
+        state.agent, settings.get("eval_actor", "online"))
 
 
 def run_keys(runs: list[dict]) -> Array:

@@ -61,6 +61,7 @@ class Key:
     choices: tuple[str, ...] = ()
     optional: bool = False
     rule: str = ""  # a cross-field rule, for the docs (checked in _cross_rules/_check_ranges)
+    agents: tuple[str, ...] = ()  # the agents the key belongs to; () = every agent
 
 
 def _k(name, kind, type_, default, dest, doc, **kw) -> Key:
@@ -68,7 +69,14 @@ def _k(name, kind, type_, default, dest, doc, **kw) -> Key:
 
 
 _I1, _I0 = {"lo": 1}, {"lo": 0}
+_DDPG = ("ddpg", "td3")  # lapjax.agents.ddpg: DDPG, and DDPG with td3 = true
+AGENTS = ("ddpg", "td3", "sac", "crossq")  # lapjax.agents.registry
 KEYS: tuple[Key, ...] = (
+    # ---- the agent (static)
+    _k("agent", "static", "choice", "ddpg", "agent",
+       "the learner (lapjax.agents.registry); `td3` is `ddpg` with `td3 = true`",
+       choices=AGENTS, optional=True,
+       rule="a key of one agent (the agents column) is refused with another"),
     # ---- env (static)
     _k("descriptor", "static", "name", "paper20", "env", "observation descriptor"),
     _k("reward", "static", "name", "paper", "env", "reward function"),
@@ -80,16 +88,19 @@ KEYS: tuple[Key, ...] = (
     # ---- network (static)
     _k("hidden", "static", "layers", (900, 900, 60), "network", "hidden layer widths"),
     _k("action_layer", "static", "int", 2, "network",
-       "critic hidden layer the action enters (0-based)", **_I0, rule="<= len(`hidden`)"),
-    _k("batch_norm", "static", "bool", True, "network", "batch normalisation (the paper's)"),
+       "critic hidden layer the action enters (0-based)", **_I0, rule="<= len(`hidden`)",
+       agents=_DDPG),
+    _k("batch_norm", "static", "bool", True, "network", "batch normalisation (the paper's)",
+       agents=_DDPG),
     _k("init", "static", "choice", "paper", "network", "weight initialisation",
-       choices=("paper", "lecun")),
-    _k("td3", "static", "bool", False, "network", "TD3: twin critics, target smoothing"),
+       choices=("paper", "lecun"), agents=_DDPG),
+    _k("td3", "static", "bool", False, "network", "TD3: twin critics, target smoothing",
+       agents=_DDPG),
     _k("policy_delay", "static", "int", 1, "network",
-       "actor/target update every this many critic updates", **_I1),
+       "actor/target update every this many critic updates", **_I1, agents=_DDPG + ("crossq",)),
     # ---- acting and replay (static)
-    _k("exploration", "static", "choice", "eps", "config", "behaviour noise",
-       choices=("eps", "gaussian", "ou")),
+    _k("exploration", "static", "choice", "eps", "network", "behaviour noise",
+       choices=("eps", "gaussian", "ou"), agents=_DDPG),
     _k("num_envs", "static", "int", 1, "config", "parallel envs per run", **_I1),
     _k("batch_size", "static", "int", 16, "config", "transitions per update", **_I1,
        rule="<= `buffer_size`"),
@@ -143,46 +154,57 @@ KEYS: tuple[Key, ...] = (
     _k("critic_lr", "numeric", "float", 1e-5, "update", "critic learning rate",
        bounds=(POSITIVE,)),
     _k("tau", "numeric", "float", 0.01, "update", "Polyak rate of the target networks",
-       bounds=(POSITIVE, UNIT)),
+       bounds=(POSITIVE, UNIT), agents=_DDPG + ("sac",)),
     _k("gamma", "numeric", "float", 0.9, "update", "discount",
        bounds=(Bound(lambda x: 0 <= x < 1, "0 <= gamma < 1"),)),
     _k("critic_l1", "numeric", "float", 0.1, "update", "L1 weight decay of Q",
-       bounds=(NONNEG,)),
+       bounds=(NONNEG,), agents=_DDPG),
     _k("critic_l2", "numeric", "float", 1e-3, "update", "L2 weight decay of Q",
-       bounds=(NONNEG,)),
+       bounds=(NONNEG,), agents=_DDPG),
     _k("actor_l2", "numeric", "float", 0.0, "update", "L2 weight decay of the actor",
-       bounds=(NONNEG,)),
-    _k("eps_start", "numeric", "float", 1.0, "hparams", "eps-greedy start", bounds=(UNIT,)),
-    _k("eps_end", "numeric", "float", 0.1, "hparams", "eps-greedy end", bounds=(UNIT,)),
+       bounds=(NONNEG,), agents=_DDPG),
+    _k("eps_start", "numeric", "float", 1.0, "hparams", "eps-greedy start", bounds=(UNIT,),
+       agents=_DDPG),
+    _k("eps_end", "numeric", "float", 0.1, "hparams", "eps-greedy end", bounds=(UNIT,),
+       agents=_DDPG),
     _k("eps_decay_episodes", "numeric", "float", 100.0, "hparams",
-       "episodes of the eps decay", bounds=(NONNEG,)),
+       "episodes of the eps decay", bounds=(NONNEG,), agents=_DDPG),
     _k("noise_std", "numeric", "float", 0.1, "hparams", "Gaussian / OU exploration std",
-       bounds=(NONNEG,)),
+       bounds=(NONNEG,), agents=_DDPG),
     _k("lr_final", "numeric", "float", 1.0, "hparams",
        "cosine learning-rate end fraction (1: constant)", bounds=(UNIT,)),
     _k("noise_final", "numeric", "float", 1.0, "hparams",
-       "linear exploration-std end fraction (1: constant)", bounds=(UNIT,)),
+       "linear exploration-std end fraction (1: constant)", bounds=(UNIT,), agents=_DDPG),
     _k("gamma_gap_final", "numeric", "float", 1.0, "hparams",
        "linear end fraction of the discount's gap 1 - gamma (1: constant)",
        bounds=(Bound(lambda x: 0 < x <= 1, "0 < gamma_gap_final <= 1"),), optional=True),
     _k("ou_theta", "numeric", "float", 0.15, "hparams", "OU mean reversion (1: white)",
-       bounds=(Bound(lambda x: 0 < x <= 1, "0 < ou_theta <= 1"),)),
+       bounds=(Bound(lambda x: 0 < x <= 1, "0 < ou_theta <= 1"),), agents=_DDPG),
     _k("target_noise", "numeric", "float", 0.2, "update", "TD3 target policy noise std",
-       bounds=(NONNEG,)),
+       bounds=(NONNEG,), agents=_DDPG),
     _k("target_noise_clip", "numeric", "float", 0.5, "update", "TD3 target noise clip",
-       bounds=(POSITIVE,)),
+       bounds=(POSITIVE,), agents=_DDPG),
     _k("her_ratio", "numeric", "float", 0.0, "hparams",
        "replay `her`: fraction of sampled transitions relabelled", bounds=(UNIT,)),
     _k("layer_norm", "static", "bool", False, "network",
-       "LayerNorm after every critic hidden layer"),
+       "LayerNorm after every critic hidden layer", agents=_DDPG + ("sac",)),
     _k("action_smoothing", "static", "bool", False, "network",
-       "CAPS smoothness terms in the actor loss", rule="needs `batch_norm = false`"),
+       "CAPS smoothness terms in the actor loss", rule="needs `batch_norm = false`", agents=_DDPG),
     _k("smooth_temporal", "numeric", "float", 0.0, "update", "CAPS temporal weight",
-       bounds=(NONNEG,), rule="non-zero only with `action_smoothing = true`"),
+       bounds=(NONNEG,), rule="non-zero only with `action_smoothing = true`", agents=_DDPG),
     _k("smooth_spatial", "numeric", "float", 0.0, "update", "CAPS spatial weight",
-       bounds=(NONNEG,), rule="non-zero only with `action_smoothing = true`"),
+       bounds=(NONNEG,), rule="non-zero only with `action_smoothing = true`", agents=_DDPG),
     _k("smooth_sigma", "numeric", "float", 0.05, "update", "CAPS spatial perturbation std",
-       bounds=(NONNEG,)),
+       bounds=(NONNEG,), agents=_DDPG),
+    # ---- SAC and CrossQ (lapjax.agents.sac, lapjax.agents.crossq)
+    _k("alpha_lr", "numeric", "float", 3e-4, "update", "learning rate of the entropy "
+       "temperature (target entropy -|A|)", bounds=(POSITIVE,), optional=True,
+       agents=("sac", "crossq")),
+    _k("init_alpha", "numeric", "float", 1.0, "update", "initial entropy temperature",
+       bounds=(POSITIVE,), optional=True, agents=("sac", "crossq")),
+    _k("crossq_renorm_warmup", "static", "int", 100_000, "network",
+       "critic updates during which batch renormalisation acts as batch norm", **_I0,
+       optional=True, agents=("crossq",)),
     # ---- env.<field>: EnvParams (their defaults are EnvParams.create's)
     _k("env.lesion_low", "env", "float", None, "envparams", "lesion box, low corner (m)",
        rule="a non-empty box (low < high in x, y and z) at z ≥ 0 whose every corner is "
@@ -225,9 +247,25 @@ CRITERION_KEYS = ("env.tol_fixed_point", "env.tol_tip", "env.hold_steps", "env.m
                   "episode_length")
 
 
-def keys_to(dest: str) -> tuple[str, ...]:
-    """The keys that go to ``dest`` (table order)."""
-    return tuple(k.name for k in KEYS if k.dest == dest)
+def keys_to(dest: str, agent: str | None = None) -> tuple[str, ...]:
+    """The keys that go to ``dest`` (table order); with ``agent``, only those of that
+    agent (untagged keys belong to every agent)."""
+    return tuple(k.name for k in KEYS if k.dest == dest and (
+        agent is None or not k.agents or agent in k.agents))
+
+
+def resolved(s: dict) -> dict:
+    """Every static and numeric key of the table: ``s``'s value or the default."""
+    return {k.name: value(s, k.name) for k in KEYS if k.kind != "env"}
+
+
+def check_agent_keys(keys, agent: str, flag: str = "--set") -> None:
+    """Refuse a key that belongs to other agents than ``agent`` (one line)."""
+    for k in keys:
+        key = TABLE.get(k)
+        if key is not None and key.agents and agent not in key.agents:
+            raise InputError(f"{k}: got it ({flag}) with agent {agent!r}, allowed only with "
+                             f"agent {' or '.join(repr(a) for a in key.agents)}")
 
 
 def defaults() -> dict:
@@ -316,8 +354,11 @@ def _check_key(k: str, v):
 
 
 def validate(s: dict) -> dict:
-    """Type-check and range-check a full setting; returns a normalised copy."""
+    """Type-check and range-check a full setting; returns a normalised copy (``agent =
+    td3`` sets ``td3 = true``)."""
     s = {k: _check_key(k, v) for k, v in s.items()}
+    if s.get("agent") == "td3":
+        s["td3"] = True
     _cross_rules(s)
     _check_ranges(s)
     return s
@@ -493,11 +534,12 @@ def _default(key: Key) -> str:
 def markdown() -> str:
     """The key tables of docs/INPUTS.md, one row per key of :data:`KEYS`."""
     lines = [DOC_BEGIN, "",
-             "| key | kind | goes to | default (paper) | allowed | what |",
-             "|---|---|---|---|---|---|"]
+             "| key | kind | goes to | agents | default (paper) | allowed | what |",
+             "|---|---|---|---|---|---|---|"]
     for key in KEYS:
+        agents = ", ".join(key.agents) if key.agents else "all"
         lines.append(f"| `{key.name}` | {key.kind}{' (optional)' if key.optional else ''} "
-                     f"| {key.dest} | {_default(key)} | {_allowed(key)} | {key.doc} |")
+                     f"| {key.dest} | {agents} | {_default(key)} | {_allowed(key)} | {key.doc} |")
     return "\n".join(lines + ["", DOC_END])
 
 
