@@ -121,8 +121,12 @@ def test_action_smoothing_loss_and_gradient_hand_derived():
 
 
 def test_action_smoothing_refuses_batch_norm():
-    with pytest.raises(ValueError, match="action_smoothing"):
+    with pytest.raises(AssertionError, match="action_smoothing"):
         NetworkSpec(batch_norm=True, action_smoothing=True)
+    from lapjax.errors import InputError
+    from lapjax.train import presets
+    with pytest.raises(InputError, match="^action_smoothing: got true with batch_norm = true"):
+        presets.apply_overrides(presets.preset("paper"), {"action_smoothing": True})
 
 
 def test_critic_gradient_with_l1_l2_hand_derived():

@@ -163,8 +163,12 @@ def test_her_ratio_is_the_relabeled_fraction():
 
 def test_buffer_too_small_for_her_is_refused():
     dummy = her.HERRow(mech=jnp.zeros((1,)), action=jnp.zeros((1,)))
-    with pytest.raises(ValueError, match="her"):
+    with pytest.raises(AssertionError, match="buffer_size"):
         her.HERReplay(10 * 4, 4, dummy, 4, 8, window=5)
+    from lapjax.errors import InputError
+    from lapjax.train import presets
+    with pytest.raises(InputError, match=r"^buffer_size: got 100, allowed >= \(2 \* "):
+        presets.apply_overrides(presets.preset("efficient"), {"buffer_size": 100})
 
 
 def test_nstep_transition_is_the_envs_discounted_return_for_the_goal(episode):

@@ -53,18 +53,12 @@ class NetworkSpec:
     action_smoothing: bool = False
 
     def __post_init__(self):
-        if self.init not in ("paper", "lecun"):
-            raise ValueError(f"init: got {self.init!r}, allowed 'paper' or 'lecun'")
-        if not (0 <= self.action_layer <= len(self.hidden)):
-            raise ValueError(
-                f"action_layer: got {self.action_layer}, allowed 0..{len(self.hidden)}"
-            )
-        if self.policy_delay < 1:
-            raise ValueError(f"policy_delay: got {self.policy_delay}, allowed >= 1")
-        if self.action_smoothing and self.batch_norm:
-            raise ValueError("action_smoothing: got True with batch_norm = True, allowed True only "
-                             "with batch_norm = False (the smoothness terms evaluate the actor "
-                             "on extra batches, which would move BN statistics)")
+        # validated at the boundary (lapjax.train.settings); these name the settings row
+        assert self.init in ("paper", "lecun"), "settings row init"
+        assert 0 <= self.action_layer <= len(self.hidden), "settings row action_layer"
+        assert self.policy_delay >= 1, "settings row policy_delay"
+        assert not (self.action_smoothing and self.batch_norm), \
+            "settings row action_smoothing (needs batch_norm = false)"
 
     @property
     def n_critics(self) -> int:

@@ -60,10 +60,9 @@ class HERReplay:
     def __init__(self, max_replay_size: int, num_envs: int, dummy_row: HERRow,
                  goal_size: int, batch_size: int, window: int):
         self.slots = max_replay_size // num_envs
-        if self.slots < 2 * window + 1:
-            raise ValueError(
-                f"buffer_size: got {max_replay_size}, allowed >= (2 * episode_length + 1) * "
-                f"num_envs = {(2 * window + 1) * num_envs} with replay 'her'")
+        # validated at the boundary (lapjax.train.settings); this names the settings row
+        assert self.slots >= 2 * window + 1, (
+            "settings row buffer_size: >= (2 * episode_length + 1) * num_envs with replay her")
         flat, self._unflatten = flatten_util.ravel_pytree(dummy_row)
         self.row_size = flat.shape[0]
         self.num_envs, self.goal_size = num_envs, goal_size
