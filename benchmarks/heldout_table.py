@@ -188,14 +188,28 @@ def plot(curves: dict, png: Path) -> None:
     plt.close(fig)
 
 
+def split_history(rows: list[dict]) -> tuple[list[dict], list[dict]]:
+    """(current rows, rows of superseded presets: lapjax.bench.sample_efficiency.HISTORY)."""
+    from lapjax.bench.sample_efficiency import HISTORY
+
+    return ([r for r in rows if r["method"] not in HISTORY],
+            [r for r in rows if r["method"] in HISTORY])
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("dirs", nargs="+", type=Path)
     p.add_argument("--png", type=Path, default=None)
     a = p.parse_args(argv)
     rows, curves = load(a.dirs)
-    print(table(rows, curves))
+    current, history = split_history(rows)
+    print(table(current, curves))
     print()
+    if history:
+        print("Superseded presets (history: kept for their results, docs/results/presets.md):")
+        print()
+        print(table(history, curves).rsplit("\n", 1)[0])  # without the paper's row
+        print()
     print(improvement_table(improvements(curves)))
     if a.png:
         plot(curves, a.png)

@@ -42,14 +42,17 @@ def test_every_method_has_a_valid_setting():
     assert len(set(se.ALL_METHODS)) == len(se.ALL_METHODS)
     kw = dict(seeds=2, eval_every=1000, eval_n=16, lesion_seed=0)
     base = se.run_settings(se.method_settings("efficient", budget=0, smoke=False), **kw)
-    for m in se.LAPJAX_METHODS:
+    for m in se.LAPJAX_METHODS + se.HISTORY_METHODS:
         for smoke in (False, True):
             s = se.method_settings(m, budget=2000, smoke=smoke)
             assert s["total_steps"] >= 1 and s["seeds"] >= 1, m
-        if m in se.ABLATIONS:
+        if m in se.VARIANTS:
             got = se.run_settings(se.method_settings(m, budget=0, smoke=False), **kw)
             changed = {k for k in set(got) | set(base) if got.get(k) != base.get(k)}
-            assert changed == set(se.ABLATIONS[m]), (m, changed)
+            assert changed == set(se.VARIANTS[m]), (m, changed)
+    # the history is runnable by name but no default; every row is current or history
+    assert not set(se.HISTORY) & set(se.DEFAULT_METHODS)
+    assert set(se.ALL_METHODS) == set(se.DEFAULT_METHODS) | set(se.HISTORY)
     # every peer has smoke sizes: brax variants through their trainer's, SB3's shared
     assert {se.PEER_VARIANTS[m][0] if m in se.PEER_VARIANTS else "sb3"
             for m in se.PEER_METHODS} == set(se.PEER_SMOKE)
@@ -394,7 +397,7 @@ def test_the_default_methods_leave_sb3_out_without_its_extra(monkeypatch, capsys
     monkeypatch.setitem(sys.modules, "stable_baselines3", None)
     args = _args(tmp_path)
     methods, _, note = se._parse(args)
-    assert methods == [m for m in se.ALL_METHODS if not m.startswith("sb3-")]
+    assert methods == [m for m in se.DEFAULT_METHODS if not m.startswith("sb3-")]
     assert note == "sb3-td3-her, sb3-td3-her-paper left out: pip install 'lapjax[peers]'"
     assert capsys.readouterr().err == "", "printed by run, once every flag is valid"
 

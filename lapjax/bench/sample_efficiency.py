@@ -9,7 +9,8 @@ never gets there is censored, never dropped); over seeds the median and the IQM 
 bootstrap CIs (:mod:`lapjax.report.stats`); wall seconds to 95 % are run time only
 (compile reported apart).  Methods (``--methods``): the lapjax presets and their
 ablations (:data:`ABLATIONS`), brax's SAC and PPO (:data:`PEER_VARIANTS`),
-Stable-Baselines3 (:data:`SB3_VARIANTS`) and the paper's values (:data:`PAPER_REPORTED`).
+Stable-Baselines3 (:data:`SB3_VARIANTS`), the paper's values (:data:`PAPER_REPORTED`);
+superseded presets by name only (:data:`HISTORY`).
 
 How it counts, every method, the per-method protocol flags and the output files:
 docs/CONTRACTS.md, "Benchmarks"; the results: docs/benchmarks.md.
@@ -41,7 +42,10 @@ EFFICIENT_UTD_2 = {"updates_per_iter": 32, "gamma_gap_final": 1.0}
 EFFICIENT_GAMMA_098 = {**EFFICIENT_UTD_2, "gamma": 0.98, "total_steps": 100_000}
 EFFICIENT_128_ENVS = {"num_envs": 128, "updates_per_iter": 1, "total_steps": 3_200_000,
                       "warmup_steps": 10_000, "buffer_size": 400_000}
-ABLATIONS = {
+#: superseded presets and the rows measured against them: runnable by name (their
+#: results stay in docs/results/heldout and docs/results/sample_efficiency; when each
+#: preset held: docs/results/presets.md), never a --methods default or a main-table row
+HISTORY = {
     "efficient-utd-2": dict(EFFICIENT_UTD_2),
     "efficient-gamma-0.98": dict(EFFICIENT_GAMMA_098),
     "efficient-1-step": {**EFFICIENT_GAMMA_098, "n_step": 1},
@@ -50,6 +54,11 @@ ABLATIONS = {
     "efficient-1-step-utd-1": {**EFFICIENT_GAMMA_098, "n_step": 1, "updates_per_iter": 16},
     "efficient-1-step-utd-4": {**{k: v for k, v in EFFICIENT_GAMMA_098.items()
                                   if k != "updates_per_iter"}, "n_step": 1},
+    # fast's discount, at ratio 2 (docs/results/cheap_learning/12_efficient_gamma_0.95.md)
+    "efficient-gamma-0.95": {**EFFICIENT_UTD_2, "gamma": 0.95},
+}
+#: the current efficient preset with one change each (the ring replay: two)
+ABLATIONS = {
     "efficient-no-action-cost": {"env.action_cost": 0.0},
     "efficient-paper-reward": {"reward": "paper"},
     # the ring buffer keeps no episode order, so no n-step returns either (two changes)
@@ -58,8 +67,6 @@ ABLATIONS = {
     "efficient-utd-1/16": {"updates_per_iter": 1},
     # update-to-data 4 at a constant γ 0.9 (docs/results/cheap_learning/14_shorter_paths.md)
     "efficient-utd-4": {"gamma_gap_final": 1.0},
-    # fast's discount, at ratio 2 (docs/results/cheap_learning/12_efficient_gamma_0.95.md)
-    "efficient-gamma-0.95": {**EFFICIENT_UTD_2, "gamma": 0.95},
     # the discount rising from 0.9 to 0.95 over the run (its gap 1 - γ to half of itself),
     # at ratio 2 (docs/results/cheap_learning/14_shorter_paths.md)
     "efficient-gamma-rise": {"updates_per_iter": 32},
@@ -71,6 +78,8 @@ ABLATIONS = {
     "efficient-128-envs-pd1": {**EFFICIENT_128_ENVS, "total_steps": 2_400_000,
                                "policy_delay": 1},
 }
+#: every change against the efficient preset, current or history (method_settings)
+VARIANTS = {**HISTORY, **ABLATIONS}
 LAPJAX_METHODS = ["efficient", *ABLATIONS, "fast", "paper-d2", "paper-d1"]
 #: the task the brax peers learn by default (train_peer's defaults): lapjax's descriptor,
 #: the paper's reward, no action cost
@@ -108,7 +117,10 @@ TASK_KEYS = ("reward", "action_cost")  # --peer-set keys that change the task, n
 SB3_VARIANTS: dict[str, dict] = {"sb3-td3-her": {},
                                  "sb3-td3-her-paper": {"reward": "paper", "action_cost": 0.0}}
 PEER_METHODS = [*PEER_VARIANTS, *SB3_VARIANTS]
-ALL_METHODS = LAPJAX_METHODS + PEER_METHODS
+HISTORY_METHODS = list(HISTORY)
+#: the --methods default: the current presets, their ablations and the peers
+DEFAULT_METHODS = LAPJAX_METHODS + PEER_METHODS
+ALL_METHODS = DEFAULT_METHODS + HISTORY_METHODS
 
 #: The paper's reported values (Yu et al. 2019, Sect. 5 and Figs. 14-17), read off its
 #: text and figures: mean over 10 training sessions.  It reports no evaluation success
@@ -132,8 +144,9 @@ SMOKE = {"hidden": (32, 32), "batch_size": 32, "warmup_steps": 256, "eval_n": 16
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--methods", default=None,
-                   help=f"comma-separated subset of {','.join(ALL_METHODS)} (default: all; "
-                        "the sb3 methods where the peers extra is installed)")
+                   help=f"comma-separated subset of {','.join(ALL_METHODS)} (default: all "
+                        "but the superseded presets' history; the sb3 methods where the "
+                        "peers extra is installed)")
     p.add_argument("--seeds", type=int, default=5, help="seeds per method (default 5)")
     p.add_argument("--eval-every", type=int, default=10_000, help="env steps between evaluations")
     p.add_argument("--eval-n", type=int, default=1000, help="evaluation lesions (default 1000)")
@@ -168,8 +181,8 @@ def method_settings(method: str, *, budget: int, smoke: bool) -> dict:
     """The full lapjax setting of a method (validated)."""
     if method == "efficient":
         s, over = presets.preset("efficient"), {}
-    elif method in ABLATIONS:
-        s, over = presets.preset("efficient"), dict(ABLATIONS[method])
+    elif method in VARIANTS:
+        s, over = presets.preset("efficient"), dict(VARIANTS[method])
     elif method == "fast":
         s, over = presets.preset("fast"), {}
     elif method in ("paper-d2", "paper-d1"):
@@ -545,7 +558,7 @@ def _parse(args) -> tuple[list[str], dict, str | None]:
         from lapjax.bench import sb3_peer
 
         have_sb3 = sb3_peer.available()
-        args.methods = ",".join(m for m in ALL_METHODS if m not in SB3_VARIANTS or have_sb3)
+        args.methods = ",".join(m for m in DEFAULT_METHODS if m not in SB3_VARIANTS or have_sb3)
         if not have_sb3:
             note = f"{', '.join(SB3_VARIANTS)} left out: {sb3_peer.INSTALL_HINT}"
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
