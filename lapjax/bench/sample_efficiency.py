@@ -11,7 +11,6 @@ bootstrap CIs (:mod:`lapjax.report.stats`); wall seconds to 95 % are run time on
 ablations (:data:`ABLATIONS`), brax's SAC and PPO (:data:`PEER_VARIANTS`),
 Stable-Baselines3 (:data:`SB3_VARIANTS`), the paper's values (:data:`PAPER_REPORTED`);
 superseded presets by name only (:data:`HISTORY`).
-
 How it counts, every method, the per-method protocol flags and the output files:
 docs/CONTRACTS.md, "Benchmarks"; the results: docs/benchmarks.md.
 """
