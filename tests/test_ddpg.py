@@ -54,6 +54,10 @@ def test_critic_target_hand_derived():
     a2 = np.tanh(w * np.maximum(s2, 0) + b)
     q2 = v[0, 0, 0] * np.maximum(k * s2 + c, 0) + v[0, 1, 0] * a2 + d
     np.testing.assert_allclose(np.asarray(y), r + 0.9 * m * q2, rtol=1e-6, atol=1e-6)
+    # a terminal row does not bootstrap even from a non-finite next observation
+    bad = batch._replace(next_obs=jnp.asarray([[0.5], [-1.0], [jnp.nan]]))
+    y_bad = ag.critic_target(st, bad, hp(gamma=0.9), jax.random.PRNGKey(1))
+    np.testing.assert_allclose(np.asarray(y_bad), np.asarray(y), rtol=0, atol=0)
 
 
 def test_td3_target_is_min_of_twins():

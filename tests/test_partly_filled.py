@@ -75,7 +75,7 @@ def test_partly_filled_buffer(reward, descriptor):
     upd = hp.update
     steps = _record(env, hp.env, jax.random.PRNGKey(7))
     base = build_config(settings)
-    update = _update_fn(env.observation_size, base.network)
+    update = _update_fn(env.observation_size, base.network.network)
     for replay_kind, n_step in VARIANTS:
         cfg = replace_config(base, replay=replay_kind, n_step=n_step)
         replay = (_hindsight_replay if replay_kind == "her" else _transition_replay)(cfg, env)
@@ -83,7 +83,7 @@ def test_partly_filled_buffer(reward, descriptor):
         for state, action, nxt in steps:
             buf = replay.insert(buf, state, action, nxt, jnp.zeros((N_ENVS,), bool),
                                 jnp.zeros((), bool))
-        buf, batch = jax.jit(replay.sample)(buf, hp, upd)
+        buf, batch = jax.jit(replay.sample)(buf, hp, upd.gamma)
         assert _finite_tree(batch), (replay_kind, n_step)
         new, info = update(batch, upd)
         assert np.isfinite(float(info["critic_loss"])) and np.isfinite(float(info["actor_loss"]))

@@ -256,9 +256,10 @@ class DDPG:
             next_action = jnp.clip(next_action + noise, -1.0, 1.0)
         q_next = self._q_eval(state.target_critic, batch.next_obs, next_action)
         q_next = jnp.min(q_next, axis=0)
-        # a terminal row (mask 0) does not bootstrap even if Q' is not finite there
-        y = batch.reward + jnp.where(batch.discount_mask > 0, hp.gamma * batch.discount_mask
-                                     * q_next, 0.0)
+        # a terminal row (mask 0) does not bootstrap even if Q' is not finite there: the
+        # select is on Q', so the arithmetic (and its bits) is that of the plain product
+        y = batch.reward + hp.gamma * batch.discount_mask * jnp.where(
+            batch.discount_mask > 0, q_next, 0.0)
         return jax.lax.stop_gradient(y)
 
     def critic_loss(self, critic_params, critic_rest, batch: Transition, y: Array,

@@ -197,9 +197,11 @@ def nstep_transitions(env, params, replay: HERReplay, state: HERState, sample: H
     use = jnp.cumprod((same_ep & (done_before < 0.5)).astype(jnp.float32), axis=1)
     m = jnp.sum(use, axis=1).astype(jnp.int32)  # 1 .. n steps used
     disc = gamma ** k.astype(jnp.float32)
-    # select, not multiply: the slots past the episode (or never written: all-zero rows,
-    # whose task has distance_norm 0) may hold a NaN reward, and 0 * NaN is NaN
-    ret = jnp.sum(jnp.where(use > 0.5, disc[None] * reward.astype(jnp.float32), 0.0), axis=1)
+    # the slots past the episode (or never written: all-zero rows, whose task has
+    # distance_norm 0) may hold a NaN reward and 0 * NaN is NaN: the unused rewards are
+    # selected away first (a select on the reward keeps the product's arithmetic and bits)
+    ret = jnp.sum(use * disc[None] * jnp.where(use > 0.5, reward.astype(jnp.float32), 0.0),
+                  axis=1)
     last = m - 1
     rows_b = jnp.arange(obs.shape[0])
     mask = (1.0 - success[rows_b, last]) * gamma ** last.astype(jnp.float32)
