@@ -41,7 +41,10 @@ def test_small_run_has_every_section(small):
     assert {r["impl"] for r in s["env"]["result"]["rows"]} == {"jax", "numpy-vec", "python-loop"}
     for net in ("paper", "fast", "efficient"):
         cases = s[f"learner_{net}"]["result"]["cases"]
-        assert [c["network"] for c in cases] == [net] and cases[0]["updates_per_s"] > 0
+        # the efficient size measures every agent's learner step, the others their own
+        agents = _gpu_module().AGENTS.split(",") if net == "efficient" else ["ddpg"]
+        assert [(c["network"], c["agent"]) for c in cases] == [(net, a) for a in agents]
+        assert all(c["updates_per_s"] > 0 for c in cases)
         # runs of 100k env steps per hour: the env-step rate over 100k, per hour
         c = cases[0]
         assert c["runs_of_100k_per_hour"] == pytest.approx(c["env_steps_per_s"] * 3600 / 1e5)
