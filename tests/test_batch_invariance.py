@@ -19,8 +19,10 @@ SCRIPT = textwrap.dedent("""
     from lapjax.runs import driver
     from lapjax.runs.devices import run_mesh
 
-    preset = sys.argv[1]
-    base = presets.apply_overrides(presets.preset(preset), {
+    preset, agent = sys.argv[1], sys.argv[2]
+    over = {"agent": agent} if agent != "ddpg" else {}
+    base = presets.apply_overrides(presets.preset(preset), over)
+    base = presets.apply_overrides(base, {
         "episode_length": 60, "num_envs": 4, "warmup_steps": 64, "buffer_size": 2048,
         "total_steps": 512, "chunk_steps": 256, "eval_every": 256, "eval_n": 8,
         "task_pool": 8, "updates_per_iter": 2})
@@ -57,14 +59,17 @@ SCRIPT = textwrap.dedent("""
 
 # ``efficient``: 128x128, HER, 3-step returns, 2 updates per iteration at this scale
 # (85 s here for its three programs, measured alone 2026-12-17)
-@pytest.mark.parametrize("preset", ["fast", "efficient"])
-def test_a_seed_alone_equals_it_in_six_runs_on_one_and_four_devices(preset):
+# every agent on the efficient recipe (the ddpg rows: TD3, the presets' own learner)
+@pytest.mark.parametrize("preset,agent", [("fast", "ddpg"), ("efficient", "ddpg"),
+                                          ("efficient", "sac"), ("efficient", "crossq")])
+def test_a_seed_alone_equals_it_in_six_runs_on_one_and_four_devices(preset, agent):
     # XLA's optimisations on: with them off (JAX_DISABLE_MOST_OPTIMIZATIONS) the guarantee
     # does not hold (measured: alone and in six runs differ in the 6th digit)
     env = {k: v for k, v in os.environ.items()
            if k not in ("XLA_FLAGS", "JAX_DISABLE_MOST_OPTIMIZATIONS")}
     env.update(JAX_NUM_CPU_DEVICES="4", JAX_PLATFORMS="cpu")
-    p = subprocess.run([sys.executable, "-c", SCRIPT, preset], capture_output=True, text=True,
+    p = subprocess.run([sys.executable, "-c", SCRIPT, preset, agent], capture_output=True,
+                       text=True,
                        timeout=900, env=env)
     assert p.returncode == 0, p.stderr[-3000:]
     assert p.stdout.startswith(f"ok {preset}")
