@@ -15,8 +15,10 @@ method are its vmapped seeds' together, a brax peer's one seed's), compile secon
 median success over seeds at 20k, 30k, 50k, 100k and 1M env steps (the evaluation nearest to
 each, within 5 %; "–" where the method has none there); last, the paper's values read
 off its figures. The figure: success vs env steps (log scale), median over seeds with a
-min..max band. Below the table: the probability of improvement of every pair of methods
-at every checkpoint both evaluated (success, stratified-bootstrap 95 % CI).
+min..max band. Below the table: the probability of improvement at every checkpoint of each
+method against the best method of another library and against the paper's learner
+(success; stratified-bootstrap 95 % CI, or "k of n above all m" where one side's seeds all
+beat the other's, and the exact rank test's p; ``--every-pair``: every pair).
 """
 
 from __future__ import annotations
@@ -74,32 +76,71 @@ def per_seed_at(cur: dict, x: float) -> list[float] | None:
     return vals
 
 
-def improvements(curves: dict, at=AT) -> list[dict]:
-    """Probability of improvement (success, Agarwal et al. 2021) of every pair of methods
-    at every checkpoint both have, with its stratified-bootstrap 95 % CI; ``separated``
-    when the CI excludes 1/2."""
-    from lapjax.report.stats import probability_of_improvement, probability_of_improvement_ci
+def family(method: str) -> str:
+    """The library a method comes from: "sb3", "brax" or "lapjax"."""
+    from lapjax.bench.sample_efficiency import PEER_VARIANTS, SB3_VARIANTS
 
-    names, out = list(curves), []
-    for x in at:
-        for i, a in enumerate(names):
-            for b in names[i + 1:]:
-                va, vb = per_seed_at(curves[a], x), per_seed_at(curves[b], x)
-                if va is None or vb is None:
-                    continue
-                lo, hi = probability_of_improvement_ci(va, vb)
-                out.append({"env_steps": x, "a": a, "b": b, "seeds": (len(va), len(vb)),
-                            "p": probability_of_improvement(va, vb), "ci": (lo, hi),
-                            "separated": not (lo <= 0.5 <= hi)})
+    return "sb3" if method in SB3_VARIANTS else "brax" if method in PEER_VARIANTS else "lapjax"
+
+
+PAPER_METHOD = "paper-d2"  # lapjax's run of the paper's learner (descriptor two)
+
+
+def needed_pairs(curves: dict, x: float) -> list[tuple[str, str]]:
+    """The pairs a reader needs at checkpoint ``x``: each method against the best method
+    (highest median success at ``x``) of another family, and against the paper's learner
+    where it ran; each pair once."""
+    med = {m: success_at(c, x) for m, c in curves.items()}
+    med = {m: v for m, v in med.items() if v is not None}
+    out: list[tuple[str, str]] = []
+    for a in med:
+        others = [m for m in med if family(m) != family(a)]
+        rivals = [max(others, key=lambda m: med[m])] if others else []
+        if PAPER_METHOD in med and a != PAPER_METHOD:
+            rivals.append(PAPER_METHOD)
+        for b in rivals:
+            if (a, b) not in out and (b, a) not in out:
+                out.append((a, b))
     return out
 
 
+def improvements(curves: dict, at=AT, *, every_pair: bool = False) -> list[dict]:
+    """Probability of improvement (success, Agarwal et al. 2021) at every checkpoint for
+    :func:`needed_pairs` (``every_pair``: all of them), with its stratified-bootstrap 95 %
+    CI and the exact rank test (:func:`lapjax.report.stats.compare`)."""
+    from lapjax.report.stats import compare
+
+    names, out = list(curves), []
+    for x in at:
+        pairs = ([(a, b) for i, a in enumerate(names) for b in names[i + 1:]] if every_pair
+                 else needed_pairs(curves, x))
+        for a, b in pairs:
+            va, vb = per_seed_at(curves[a], x), per_seed_at(curves[b], x)
+            if va is None or vb is None:
+                continue
+            out.append({"env_steps": x, "a": a, "b": b, "seeds": (len(va), len(vb)),
+                        **compare(va, vb)})
+    return out
+
+
+def _p_cell(r: dict) -> str:
+    """P with its interval, or the separation count where the interval is [1, 1] / [0, 0]."""
+    if r["separation"]:
+        lead = r["a"] if r["ahead"] == "a" else r["b"]
+        return f"{r['p']:.2f}: {r['separation']} (`{lead}`)"
+    lo, hi = r["ci"]
+    if lo != lo or hi != hi:  # nan: fewer than two seeds on a side
+        return f"{r['p']:.2f} [no interval]"
+    return f"{r['p']:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
 def improvement_table(rows: list[dict]) -> str:
-    out = ["| env steps | P(A > B): A vs B | seeds | P [95 % CI] | separated |",
-           "|---|---|---|---|---|"]
+    out = ["| env steps | P(A > B): A vs B | seeds | P [95 % CI] | exact rank-test p | "
+           "separated |", "|---|---|---|---|---|---|"]
     for r in rows:
+        rp = "–" if r["rank_p"] != r["rank_p"] else f"{r['rank_p']:.2g}"
         out.append(f"| {_k(r['env_steps'])} | `{r['a']}` vs `{r['b']}` | {r['seeds'][0]} / "
-                   f"{r['seeds'][1]} | {r['p']:.2f} [{r['ci'][0]:.2f}, {r['ci'][1]:.2f}] | "
+                   f"{r['seeds'][1]} | {_p_cell(r)} | {rp} | "
                    f"{'yes' if r['separated'] else 'no'} |")
     return "\n".join(out)
 
@@ -200,6 +241,8 @@ def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("dirs", nargs="+", type=Path)
     p.add_argument("--png", type=Path, default=None)
+    p.add_argument("--every-pair", action="store_true",
+                   help="compare every pair of methods, not only the needed ones")
     a = p.parse_args(argv)
     rows, curves = load(a.dirs)
     current, history = split_history(rows)
@@ -210,7 +253,7 @@ def main(argv=None) -> None:
         print()
         print(table(history, curves).rsplit("\n", 1)[0])  # without the paper's row
         print()
-    print(improvement_table(improvements(curves)))
+    print(improvement_table(improvements(curves, every_pair=a.every_pair)))
     if a.png:
         plot(curves, a.png)
         print(f"-> {a.png}")

@@ -226,3 +226,37 @@ def test_compute_reward_is_the_envs_reward_for_substituted_goals(goal_episode, d
     assert got == _reference_reward(env, info, goal)  # exact
     if kind == "reached":
         assert got == float(env.params.success_bonus)
+
+
+def _ik_goal_episode(terminate_on_success: bool, length: int = 200, seed: int = 3):
+    """(terminated, truncated, is_success) of every step of the IK controller's episode in
+    a goal env (the controller holds the pose once there: its action is then 0)."""
+    from lapjax.env.laparoscope import LaparoscopeEnv
+    from lapjax.model.baseline import ik_action
+
+    base = LaparoscopeEnv(descriptor="fine", reward="paper", episode_length=length,
+                          n_azimuth=180)
+    env = LaparoscopeGoalEnv(env=base, terminate_on_success=terminate_on_success)
+    env.reset(seed=seed)
+    ik = jax.jit(ik_action)
+    flags = []
+    while True:
+        _, _, term, trunc, info = env.step(np.asarray(ik(env.params, env._state)))
+        flags.append((term, trunc, info["is_success"]))
+        if term or trunc:
+            return flags
+
+
+def test_goal_env_success_does_not_terminate_unless_asked():
+    """Gymnasium-Robotics' convention by default: the success step and every step on
+    target after it are flagged by is_success, nothing terminates, the episode is
+    truncated at its 200th step; terminate_on_success=True ends it at the success."""
+    flags = _ik_goal_episode(False)
+    first = next(i for i, f in enumerate(flags) if f[2] > 0.5)
+    assert 0 < first < 150
+    assert len(flags) == 200 and not any(f[0] for f in flags)
+    assert [f[1] for f in flags] == [False] * 199 + [True]
+    assert all(f[2] > 0.5 for f in flags[first:]), "the controller stays on target"
+    ended = _ik_goal_episode(True)
+    assert len(ended) == first + 1 and ended[-1][:2] == (True, False)
+    assert not any(f[0] or f[1] for f in ended[:-1])

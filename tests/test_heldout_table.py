@@ -57,13 +57,14 @@ def test_checkpoints_and_probability_of_improvement(tmp_path):
     assert ht.per_seed_at(curves["B"], 10_000) is None
     assert ht.success_at(curves["A"], 20_000) == 0.9  # median of 0.9, 0.8, 0.95
     assert ht.success_at(curves["B"], 20_000) == pytest.approx(0.75)
-    imp = ht.improvements(curves, at=(10_000, 20_000))
+    imp = ht.improvements(curves, at=(10_000, 20_000), every_pair=True)
     assert [(r["env_steps"], r["a"], r["b"]) for r in imp] == [(20_000, "A", "B")]
     # direct count over the 3 x 2 pairs: A's 0.9, 0.8, 0.95 against B's 0.8, 0.7
     # 0.9 > both (2), 0.8 ties 0.8 and beats 0.7 (1.5), 0.95 > both (2): 5.5 / 6
     assert imp[0]["p"] == pytest.approx(5.5 / 6)
     lo, hi = imp[0]["ci"]
-    assert lo <= imp[0]["p"] <= hi and imp[0]["separated"] == (not lo <= 0.5 <= hi)
+    assert lo <= imp[0]["p"] <= hi and imp[0]["separation"] is None
+    assert imp[0]["separated"] == (not lo <= 0.5 <= hi and imp[0]["rank_p"] < 0.05)
     text = ht.table(rows, curves)
     assert "| `A` | 3 (from 100) |" in text and "90.0 %" in text and "75.0 %" in text
     assert "| `B` | 2 (from 7) |" in text, "a row's own protocol before the directory's"
@@ -74,6 +75,45 @@ def test_checkpoints_and_probability_of_improvement(tmp_path):
     assert {line.count("|") for line in lines} == {lines[0].count("|")}, "every row's cells"
     assert ht._timed({"method": "ppo-256", "seeds": 10}) == "per seed"
     assert "5.5" not in ht.improvement_table(imp) and "0.92" in ht.improvement_table(imp)
+
+
+def _curves(seeds_success: list[float]) -> dict:
+    return {100 + i: [(30_000, y)] for i, y in enumerate(seeds_success)}
+
+
+def test_the_pairs_a_reader_needs_and_complete_separation(tmp_path):
+    """Each method against the best method of another library and against the paper's
+    learner, each pair once; a pair whose every seed of one side beats the other's is
+    printed as the count with the exact rank-test p, never as a [1.00, 1.00] interval,
+    and a pair with one seed on a side is never "separated"."""
+    ht = _mod()
+    curves = {"efficient": _curves([0.97, 0.96, 0.98, 0.99, 0.95]),
+              "efficient-no-her": _curves([0.5, 0.6, 0.7, 0.4, 0.55]),
+              "sac-utd-1": _curves([0.80, 0.85, 0.82, 0.90, 0.81]),  # brax
+              "ppo-256": _curves([0.1, 0.2, 0.15, 0.3, 0.12]),  # brax
+              "sb3-td3-her": _curves([0.3]),  # one seed
+              "paper-d2": _curves([0.0, 0.01, 0.0, 0.02, 0.0])}
+    assert [ht.family(m) for m in curves] == ["lapjax", "lapjax", "brax", "brax", "sb3",
+                                              "lapjax"]
+    pairs = ht.needed_pairs(curves, 30_000)
+    assert pairs == [("efficient", "sac-utd-1"), ("efficient", "paper-d2"),
+                     ("efficient-no-her", "sac-utd-1"), ("efficient-no-her", "paper-d2"),
+                     ("sac-utd-1", "paper-d2"), ("ppo-256", "efficient"),
+                     ("ppo-256", "paper-d2"), ("sb3-td3-her", "efficient"),
+                     ("sb3-td3-her", "paper-d2")]
+    imp = {(r["a"], r["b"]): r for r in ht.improvements(curves, at=(30_000,))}
+    assert set(imp) == set(pairs)
+    sep = imp[("efficient", "sac-utd-1")]
+    assert sep["separation"] == "5 of 5 above all 5" and sep["separated"]
+    assert sep["rank_p"] == pytest.approx(2 / 252)
+    one = imp[("sb3-td3-her", "efficient")]
+    assert one["separation"] == "5 of 5 above all 1" and not one["separated"]
+    text = ht.improvement_table(list(imp.values()))
+    assert "[1.00, 1.00]" not in text and "[0.00, 0.00]" not in text
+    assert "1.00: 5 of 5 above all 5 (`efficient`) | 0.0079 | yes |" in text
+    assert "0.00: 5 of 5 above all 1 (`efficient`) | – | no |" in text
+    every = ht.improvements(curves, at=(30_000,), every_pair=True)
+    assert len(every) == 15
 
 
 def test_merge_renames_replaces_and_orders(tmp_path):

@@ -132,3 +132,53 @@ def test_probability_of_improvement_ci_brackets_it_and_tightens():
     lo4, hi4 = stats.probability_of_improvement_ci(xs, ys, n_resamples=2000)
     assert hi4 - lo4 < hi - lo
     assert all(math.isnan(v) for v in stats.probability_of_improvement_ci([1.0], [0.0, 1.0]))
+
+
+@pytest.mark.parametrize("n,m", [(10, 10), (10, 5), (2, 2), (3, 4)])
+def test_complete_separation_is_counted_with_the_exact_rank_test(n, m):
+    """Every seed of A above every seed of B: the bootstrap interval is [1, 1] whatever the
+    seed counts; compare() says "n of n above all m" and the exact two-sided p is the
+    closed form 2 / C(n + m, n), so 2 against 2 seeds is not called separated."""
+    a, b = 10.0 + np.arange(n), np.arange(m, dtype=float)
+    c = stats.compare(a, b)
+    assert c["p"] == 1.0 and c["ci"] == (1.0, 1.0)
+    assert c["separation"] == f"{n} of {n} above all {m}" and c["ahead"] == "a"
+    assert c["rank_p"] == pytest.approx(min(1.0, 2 / math.comb(n + m, n)), rel=1e-9)
+    assert c["separated"] == (2 / math.comb(n + m, n) < 0.05)
+    r = stats.compare(b, a)  # the other way round: B's seeds are the ones above
+    assert r["separation"] == f"{n} of {n} above all {m}" and r["ahead"] == "b"
+    assert r["rank_p"] == pytest.approx(c["rank_p"])
+
+
+def test_rank_test_is_scipys_exact_mann_whitney_without_ties():
+    rng = np.random.default_rng(3)
+    for n, m in [(5, 5), (10, 5), (7, 9)]:
+        a, b = rng.normal(0.5, 1, n), rng.normal(0, 1, m)
+        want = sps.mannwhitneyu(a, b, alternative="two-sided", method="exact").pvalue
+        assert stats.rank_test_p(a, b) == pytest.approx(want, rel=1e-9)
+
+
+def test_rank_test_with_censored_ties_counts_every_split():
+    """Censored seeds (inf) tie with each other: the p is the direct count of the splits of
+    the pooled seeds whose |U - nm/2| is at least the observed one."""
+    import itertools
+
+    a = [math.inf, math.inf, 30e3, 20e3]
+    b = [math.inf, 45e3, 50e3]
+    pooled = a + b
+    obs = abs(stats.probability_of_improvement(a, b) - 0.5)
+    hits = total = 0
+    for idx in itertools.combinations(range(7), 4):
+        x = [pooled[i] for i in idx]
+        y = [pooled[i] for i in range(7) if i not in idx]
+        hits += abs(stats.probability_of_improvement(x, y) - 0.5) >= obs - 1e-12
+        total += 1
+    assert stats.rank_test_p(a, b) == pytest.approx(hits / total)
+
+
+def test_no_interval_is_never_separated():
+    """One seed on a side: no bootstrap interval (nan) and no rank test; never separated,
+    even when the one seed is above all the others."""
+    c = stats.compare([0.99], [0.1, 0.2, 0.3])
+    assert math.isnan(c["ci"][0]) and math.isnan(c["rank_p"]) and c["separated"] is False
+    assert c["separation"] == "1 of 1 above all 3"

@@ -1,12 +1,11 @@
 """Stable-Baselines3 as a peer: TD3 with its ``HerReplayBuffer`` on the goal env.
 
 The library most users would reach for.  It trains on :class:`lapjax.env.gym_adapter.
-LaparoscopeGoalEnv` (the same jitted ``reset_fn``/``step_fn`` as lapjax's own learners;
-``compute_reward`` replays a transition for a relabelled goal through
-:meth:`~lapjax.env.laparoscope.LaparoscopeEnv.goal_transition`, the code lapjax's own
-hindsight replay uses) and is evaluated like every other method: its deterministic policy
-on the fixed lesion set ``eval_keys(lesion_seed, eval_n)``, 600 steps, by
-:func:`evaluate_sb3`.  Settings: :data:`SB3_DEFAULTS` (each in words: docs/CONTRACTS.md,
+LaparoscopeGoalEnv` (the same jitted ``reset_fn``/``step_fn`` as lapjax's learners;
+``compute_reward`` replays :meth:`~lapjax.env.laparoscope.LaparoscopeEnv.goal_transition`,
+as lapjax's own HER does) in its default convention, where a success does not end an
+episode, so ``HerReplayBuffer``'s stored dones hold for every relabelled goal.  It is
+evaluated like every other method (:func:`evaluate_sb3`).  Settings: :data:`SB3_DEFAULTS` (each in words: docs/CONTRACTS.md,
 "Benchmarks"; how they were tuned: docs/results/peers_tuning.md); each ``updates`` count
 is SB3's own ``_n_updates``.
 
@@ -117,7 +116,10 @@ def settings_of(hparams: dict | None = None) -> dict:
     return s
 
 
-def _goal_env(s: dict):
+def _goal_env(s: dict, episode_length: int = 600, terminate_on_success: bool = False):
+    """The goal env SB3 trains on (Gymnasium-Robotics' convention by default: a success
+    does not end the episode, so HerReplayBuffer's stored dones hold for every relabelled
+    goal; tests/test_sb3_targets.py), its LaparoscopeEnv and params."""
     import gymnasium
     import numpy as np
 
@@ -159,10 +161,11 @@ def _goal_env(s: dict):
             k = self._split
             return self.env.unwrapped.replay_rewards(rows[:, :k], rows[:, k:], desired_goal)
 
-    base = LaparoscopeEnv(descriptor="fine", reward=s["reward"], episode_length=600)
+    base = LaparoscopeEnv(descriptor="fine", reward=s["reward"], episode_length=episode_length)
     params = base.params.replace(action_cost=float(s["action_cost"]))
-    return (TransitionIds(LaparoscopeGoalEnv(env=base, params=params), int(s["buffer_size"])),
-            base, params)
+    goal_env = LaparoscopeGoalEnv(env=base, params=params,
+                                  terminate_on_success=terminate_on_success)
+    return TransitionIds(goal_env, int(s["buffer_size"])), base, params
 
 
 @functools.lru_cache(maxsize=4)

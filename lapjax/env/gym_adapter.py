@@ -303,12 +303,23 @@ class LaparoscopeGoalEnv(LaparoscopeGymEnv):
     ``achieved_goal`` must be that transition's (HER passes it; the replay recomputes it).
     Needs ``hold_steps = 1`` (the paper's reading; relabeled states start their hold count
     at 0, as in :mod:`lapjax.agents.her`).
+
+    Episodes follow the Gymnasium-Robotics convention: a success does not terminate
+    (``terminated`` is always False; the mechanism keeps moving and ``info["is_success"]``
+    says whether it is on target), the episode is truncated at its ``episode_length``-th
+    step.  A replay that keeps stored ``dones`` and recomputes only rewards (SB3's
+    ``HerReplayBuffer``) is then exact for every relabelled goal.
+    ``terminate_on_success=True`` ends an episode at its success, as
+    :class:`LaparoscopeGymEnv` and lapjax's own learners do; such a replay would then
+    bootstrap a relabelled success and not bootstrap a relabelled miss of the success step.
     """
 
-    def __init__(self, env=None, params=None, render_mode: str | None = None, **env_kwargs):
+    def __init__(self, env=None, params=None, render_mode: str | None = None,
+                 terminate_on_success: bool = False, **env_kwargs):
         from lapjax.env.descriptors import workspace
 
         super().__init__(env, params, render_mode, **env_kwargs)
+        self.terminate_on_success = bool(terminate_on_success)
         if int(np.asarray(self.params.hold_steps)) != 1:
             raise ValueError(f"hold_steps: got {int(np.asarray(self.params.hold_steps))}, "
                              "allowed 1 (hindsight goals are exact only then)")
@@ -348,6 +359,9 @@ class LaparoscopeGoalEnv(LaparoscopeGymEnv):
         action = np.asarray(action, np.float32)
         _, prev = self._obs(self._state)
         _, reward, terminated, truncated, info = super().step(action)
+        if not self.terminate_on_success:
+            terminated = False
+            truncated = bool(info["t"] >= self.env.episode_length)
         obs, _ = self._obs(self._state)
         info["prev_state"] = prev
         info["action"] = action.copy()

@@ -199,3 +199,57 @@ def summarize_reach(values: Sequence[float], seed: int = 0) -> dict:
     }
 
 
+
+
+def rank_test_p(x: Sequence[float], y: Sequence[float], *, max_exact: int = 1_000_000,
+                n_resamples: int = 99_999, seed: int = 0) -> float:
+    """Two-sided p of the Mann-Whitney (Wilcoxon rank-sum) test of X against Y by
+    ``scipy.stats.permutation_test`` on :func:`probability_of_improvement`: exact (every
+    split of the pooled seeds, ties and ``inf`` included) when there are at most
+    ``max_exact`` splits, else ``n_resamples`` seeded random ones.  With complete
+    separation of n and m seeds the exact p is ``2 / C(n + m, n)`` (10 vs 10: 1.1e-5;
+    2 vs 2: 0.33).  Fewer than two seeds on a side: nan."""
+    from scipy import stats as sps
+
+    a = np.asarray(x, np.float64).ravel()
+    b = np.asarray(y, np.float64).ravel()
+    if a.size < 2 or b.size < 2:
+        return math.nan
+    splits = math.comb(a.size + b.size, a.size)
+    res = sps.permutation_test((a, b), _poi_along, permutation_type="independent",
+                               vectorized=True, alternative="two-sided",
+                               n_resamples=math.inf if splits <= max_exact else n_resamples,
+                               rng=np.random.default_rng(seed))
+    return float(min(res.pvalue, 1.0))
+
+
+def above_all(x: Sequence[float], y: Sequence[float]) -> int:
+    """How many seeds of X are above every seed of Y (``inf`` above every finite value)."""
+    a = np.asarray(x, np.float64).ravel()
+    b = np.asarray(y, np.float64).ravel()
+    return int(np.sum(a > b.max())) if b.size else int(a.size)
+
+
+def compare(x: Sequence[float], y: Sequence[float], *, level: float = 0.95,
+            seed: int = 0) -> dict:
+    """X against Y, as the benchmark tables print it: the probability of improvement
+    ``p`` with its stratified-bootstrap ``ci``, the exact rank test's ``rank_p``, and
+    ``separation``: ``"k of n above all m"`` when every seed of one side beats every seed
+    of the other (the bootstrap interval is then [1, 1] or [0, 0] whatever the seed
+    counts, so it is not printed), with ``ahead`` the side ("a" or "b"), else None.  ``separated``: the
+    interval exists, excludes 1/2, and the rank test's p is below ``1 - level``; an
+    interval that does not exist (fewer than two seeds on a side) is never separated."""
+    a = np.asarray(x, np.float64).ravel()
+    b = np.asarray(y, np.float64).ravel()
+    p = probability_of_improvement(a, b)
+    lo, hi = probability_of_improvement_ci(a, b, level=level, seed=seed)
+    rank_p = rank_test_p(a, b, seed=seed)
+    sep, ahead = None, None
+    if p == 1.0:
+        sep, ahead = f"{above_all(a, b)} of {a.size} above all {b.size}", "a"
+    elif p == 0.0:
+        sep, ahead = f"{above_all(b, a)} of {b.size} above all {a.size}", "b"
+    has_ci = math.isfinite(lo) and math.isfinite(hi)
+    separated = bool(has_ci and not lo <= 0.5 <= hi and rank_p < 1.0 - level)
+    return {"p": p, "ci": (lo, hi), "rank_p": rank_p, "separation": sep, "ahead": ahead,
+            "separated": separated}
