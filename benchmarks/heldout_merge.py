@@ -1,4 +1,4 @@
-"""Add the methods of one ``lapjax bench sample-efficiency`` directory to a held-out result
+"""Add the methods of one ``lapjax bench sample-efficiency`` directory to a validation result
 directory, renaming methods whose name changed since they ran:
 
     python benchmarks/heldout_merge.py DEST SRC [--rename OLD=NEW ...] [--rename-src OLD=NEW ...]

@@ -1,4 +1,4 @@
-"""The held-out table and figure of ``lapjax bench sample-efficiency`` result directories.
+"""The validation (or test) table and figure of ``lapjax bench sample-efficiency`` result directories.
 
 One benchmark invocation runs every method with its own seed count, evaluation interval
 and budget (``--seeds-of``, ``--eval-every-of``, ``--budget-of``: a peer may run 5 seeds
@@ -43,13 +43,28 @@ def _s(x) -> str:
     return "n.r." if x is None else f"{x:,.0f}"
 
 
-def load(dirs: list[Path]) -> tuple[list[dict], dict]:
+def load(dirs: list[Path], ledger: Path | None = None) -> tuple[list[dict], dict]:
+    """Every directory's rows and curves.  A test-split row must be a line of the ledger
+    (``ledger``, default docs/results/test_ledger.csv: the same method and settings hash),
+    else SystemExit; it carries ``test_runs``, how often its settings met the test split."""
+    from lapjax.bench import splits
+
     rows, curves = [], {}
     for d in dirs:
         rep = json.loads((d / "results.json").read_text())
         for m in rep["methods"]:
             # a row's own protocol where the benchmark wrote one (--seeds-of and the like)
-            rows.append({"protocol": rep["protocol"], **m})
+            row = {"protocol": rep["protocol"], **m}
+            if row["protocol"].get("split") == "test":
+                lines = splits.read(ledger or splits.LEDGER) or []
+                h = row.get("settings_hash")
+                if not any(ln["method"] == row["method"] and ln["settings_hash"] == h
+                           for ln in lines):
+                    raise SystemExit(f"{d}: the test-split row {row['method']!r} (settings "
+                                     f"hash {h}) is not in the ledger "
+                                     f"{ledger or splits.LEDGER}; refusing to print it")
+                row["test_runs"] = splits.times_run(lines, h)
+            rows.append(row)
         with open(d / "curves.csv") as fh:
             for r in csv.DictReader(fh):
                 curves.setdefault(r["method"], {}).setdefault(int(r["seed"]), []).append(
@@ -168,8 +183,11 @@ def table(rows: list[dict], curves: dict) -> str:
         e90, e95 = r["env_steps_to_90"], r["env_steps_to_95"]
         ci = e90.get("median_ci") or [None, None]
         succ = [success_at(curves[r["method"]], x) for x in AT]
+        # how often these settings met the test split (the goal: once)
+        runs = f"; test runs: {r['test_runs']}" if "test_runs" in r else ""
         out.append(
-            f"| `{r['method']}` | {r['seeds']} (from {r['protocol'].get('seed_offset', 0)}) | "
+            f"| `{r['method']}` | {r['seeds']} (from {r['protocol'].get('seed_offset', 0)}"
+            f"{runs}) | "
             f"{_k(e90['median'])} [{_k(ci[0])}, {_k(ci[1])}] ({e90['reached']}/{e90['seeds']}) | "
             f"{_k(e95['median'])} ({e95['reached']}/{e95['seeds']}) | "
             f"{_s(_med(r, 'updates_to_90'))} / {_s(_med(r, 'updates_to_95'))} | "
@@ -195,7 +213,7 @@ def paper_row() -> str:
             + " | ".join(cells) + " |")
 
 
-def plot(curves: dict, png: Path) -> None:
+def plot(curves: dict, png: Path, title: str = "validation seeds, lesion seed 1") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -221,7 +239,7 @@ def plot(curves: dict, png: Path) -> None:
     ax.set_xscale("log")
     ax.set_xlabel("env steps (summed over parallel envs, warm-up included)")
     ax.set_ylabel("evaluation success (deterministic policy)")
-    ax.set_title("held-out seeds, lesion seed 1: median over seeds, band = min..max")
+    ax.set_title(f"{title}: median over seeds, band = min..max")
     ax.legend(fontsize=8)
     fig.tight_layout()
     png.parent.mkdir(parents=True, exist_ok=True)
@@ -241,10 +259,12 @@ def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("dirs", nargs="+", type=Path)
     p.add_argument("--png", type=Path, default=None)
+    p.add_argument("--ledger", type=Path, default=None,
+                   help="the test split's ledger (default docs/results/test_ledger.csv)")
     p.add_argument("--every-pair", action="store_true",
                    help="compare every pair of methods, not only the needed ones")
     a = p.parse_args(argv)
-    rows, curves = load(a.dirs)
+    rows, curves = load(a.dirs, a.ledger)
     current, history = split_history(rows)
     print(table(current, curves))
     print()
@@ -255,7 +275,9 @@ def main(argv=None) -> None:
         print()
     print(improvement_table(improvements(curves, every_pair=a.every_pair)))
     if a.png:
-        plot(curves, a.png)
+        test = any(r["protocol"].get("split") == "test" for r in rows)
+        plot(curves, a.png, "test seeds 1000-1009, lesion seed 2" if test else
+             "validation seeds, lesion seed 1")
         print(f"-> {a.png}")
 
 

@@ -16,6 +16,8 @@ SWEEP_GRID_3 = 'preset = "fast"\ngrid = 3\n'
 SWEEP_BAD_GRID = 'preset = "fast"\n[grid]\nactor_lr = [1e-3, -1.0]\n'
 SWEEP_BAD_HOLD = 'preset = "fast"\n[grid]\n"env.hold_steps" = [1, 0]\n'
 SWEEP_NOT_TOML = 'preset = \n'
+SWEEP_TEST_LESIONS = 'preset = "fast"\n[set]\nlesion_seed = 2\n'
+SWEEP_TEST_SEEDS = 'preset = "fast"\nseeds = 5\n[set]\nseed_offset = 998\n'
 SWEEP_SEEDS = 'preset = "fast"\nseeds = "two"\n'
 SWEEP_PRESET = 'preset = 3\n'
 SWEEP_GRID = 'preset = "fast"\n[grid]\nactor_lr = [1e-3, 3e-4]\n'
@@ -93,6 +95,10 @@ CASES = [
     (["train", "--set", "seed_offset=4294967295", "--seeds", "2", "--out", "{tmp}/r"],
      "seed_offset: got 4294967295"),
     (["train", "--set", "lesion_seed=4294967296", "--out", "{tmp}/r"], "lesion_seed: got 4294967296"),
+    # the test split is sealed (lapjax.train.splits): only `bench sample-efficiency --split test`
+    (["train", "--set", "lesion_seed=2", "--out", "{tmp}/r"], "got lesion seed 2, allowed any other (it is the sealed test"),
+    (["train", "--set", "seed_offset=1009", "--out", "{tmp}/r"],
+     "got training seeds 1009..1009, allowed seeds outside 1000..1009 (the sealed"),
     (["train", "--set", "batch_size=1000", "--set", "buffer_size=500", "--out", "{tmp}/r"],
      "batch_size: got 1000"),
     (["train", "--set", "env.hold_steps=-1", "--out", "{tmp}/r"], "env.hold_steps: got -1"),
@@ -182,6 +188,8 @@ CASES = [
     (["sweep", "{sweep:SWEEP_BAD_GRID}", "--out", "{tmp}/r"], "actor_lr: got -1.0"),
     (["sweep", "{sweep:SWEEP_BAD_HOLD}", "--out", "{tmp}/r"], "env.hold_steps: got 0"),
     (["sweep", "{sweep:SWEEP_NOT_TOML}", "--out", "{tmp}/r"], "not valid TOML"),
+    (["sweep", "{sweep:SWEEP_TEST_LESIONS}", "--out", "{tmp}/r"], "got lesion seed 2, allowed any other"),
+    (["sweep", "{sweep:SWEEP_TEST_SEEDS}", "--out", "{tmp}/r"], "got training seeds 998..1002, allowed seeds outside"),
     (["sweep", "{sweep:SWEEP_SEEDS}", "--out", "{tmp}/r"], "seeds: got 'two'"),
     (["sweep", "{sweep:SWEEP_PRESET}", "--out", "{tmp}/r"], "preset: got 3"),
     (["sweep", "{sweep:SWEEP_NO_PRESET}", "--out", "{tmp}/r"], "preset: got no value"),
@@ -227,6 +235,7 @@ CASES = [
     (["evaluate", "--run", "/nonexistent"], "no run.json"),
     (["evaluate", "--run", "{file}"], "no run.json"),
     (["evaluate", "--run", "/nonexistent", "--n", "0"], "--n: got 0"),
+    (["evaluate", "--run", "/nonexistent", "--lesion-seed", "2"], "--lesion-seed: got lesion seed 2, allowed"),
     (["evaluate", "--run", "/nonexistent", "--lesion-seed", "-1"], "--lesion-seed: got -1"),
     (["evaluate", "--run", "/nonexistent", "--lesion-seed", "4294967296"],
      "--lesion-seed: got 4294967296"),

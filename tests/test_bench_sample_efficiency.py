@@ -112,6 +112,28 @@ def test_smoke_curves_count_env_steps_and_updates(smoke):
         assert n % n_env == 0
         assert int(r["updates"]) == upi * (n // n_env - warm // n_env + 1)
     assert int(eff[-1]["env_steps"]) == 2000
+    # run seconds are training only: the evaluations' seconds are counted apart
+    res = json.loads((out / "efficient.json").read_text())
+    pts = res["curves"]["0"]
+    assert all(p["eval_s"] > 0 for p in pts)
+    assert [p["eval_s"] for p in pts] == sorted(p["eval_s"] for p in pts)
+
+
+def test_every_peers_run_seconds_leave_evaluation_out(monkeypatch):
+    """A peer's point: seconds since its start less its compilation and its evaluations
+    so far (brax's and SB3's curve rows carry both), as lapjax's wall_s."""
+    from lapjax.bench import peers, sb3_peer
+
+    curve = [{**POINT, "env_steps": 0, "elapsed_s": 9.0, "eval_s": 4.0},
+             {**POINT, "env_steps": 1000, "elapsed_s": 20.0, "eval_s": 6.0}]
+    res = {"curve": curve, "compile_s": 3.0, "hparams": {}, "wall_s": 20.0,
+           "params_count_total": 1}
+    monkeypatch.setattr(peers, "train_peer", lambda *a, **k: res)
+    monkeypatch.setattr(sb3_peer, "train_sb3", lambda **k: res)
+    for m in ("sac", "sb3-td3-her"):
+        got = se.run_peer(m, seeds=1, eval_every=1000, eval_n=16, lesion_seed=0,
+                          total_steps=1000, smoke=True)
+        assert [p["wall_s"] for p in got["curves"][0]] == [2.0, 11.0], m
 
 
 def test_rerun_reuses_finished_methods(smoke, tmp_path):
@@ -672,3 +694,60 @@ def test_peer_set_reaches_the_sb3_method_and_its_recorded_settings(tmp_path, mon
     rec = json.loads((tmp_path / "sb3-td3-her.json").read_text())["settings"]
     assert (rec["learning_rate"], rec["batch_size"]) == (1e-3, 64)
     assert se.run(p.parse_args(tuned)) == 0 and len(seen) == 2, "same settings: reused"
+
+
+def test_the_test_split_is_sealed_and_every_run_is_a_ledger_line(tmp_path, monkeypatch):
+    """--split test trains seeds 1000-1009 on lesion seed 2 at each kind's fixed budget
+    and appends one ledger line per method run (none for a reused result); the flags it
+    fixes are refused beside it, and without it the test seeds and lesions are refused."""
+    from lapjax.bench import peers, splits
+    from lapjax.errors import InputError
+
+    calls: list = []
+    monkeypatch.setattr(se, "run_lapjax", _stub(calls, lambda o, n: range(o, o + n)))
+    seen = []
+    monkeypatch.setattr(peers, "train_peer", lambda m, *, seed, total_steps, eval_every,
+                        lesion_seed, **kw: seen.append((seed, total_steps, eval_every,
+                                                        lesion_seed)) or {
+        "curve": [{**POINT, "elapsed_s": 1.0}],
+        "compile_s": 0.0, "hparams": {}, "wall_s": 1.0, "params_count_total": 1})
+    ledger = tmp_path / "ledger.csv"
+    out = tmp_path / "out"
+    args = _args(out, methods="efficient,ppo-256", split="test", ledger=ledger)
+    args.smoke = False  # the stubs train nothing: the test split's real budgets
+    assert se.run(args) == 0
+    assert calls == [("efficient", 1000, 10)]
+    assert seen == [(sd, 1_000_000, 50_000, 2) for sd in range(1000, 1010)]
+    lines = splits.read(ledger)
+    assert [ln["method"] for ln in lines] == ["efficient", "ppo-256"]
+    rep = json.loads((out / "results.json").read_text())
+    assert rep["protocol"]["split"] == "test" and rep["protocol"]["lesion_seed"] == 2
+    rows = {r["method"]: r for r in rep["methods"]}
+    assert rows["efficient"]["protocol"]["budget"] == 30_000
+    assert rows["efficient"]["protocol"]["eval_every"] == 5_000
+    for ln in lines:
+        assert ln["settings_hash"] == rows[ln["method"]]["settings_hash"]
+        assert ln["seeds"] == "10" and ln["lesion_seed"] == "2" and ln["smoke"] == "0"
+        assert ln["commit"] and ln["machine"] and ln["date"].endswith("Z")
+    assert splits.times_run(lines, rows["efficient"]["settings_hash"]) == 1
+    # a second invocation into the same folder reuses both: no new line
+    args = _args(out, methods="efficient,ppo-256", split="test", ledger=ledger)
+    args.smoke = False
+    assert se.run(args) == 0 and len(splits.read(ledger)) == 2 and len(calls) == 1
+    # the split fixes its seeds, lesions and budgets; without it, they are sealed
+    for extra in ({"seeds": 3}, {"lesion_seed": 2}, {"budget_of": "efficient=100"},
+                  {"eval_every": 1000}, {"seed_offset": 1000}):
+        with pytest.raises(InputError, match="not allowed with --split test"):
+            se._parse(_args(tmp_path, methods="efficient", split="test", ledger=ledger,
+                            **extra))
+    for sealed in ({"lesion_seed": 2}, {"seed_offset": 1005, "seeds": 2},
+                   {"seed_offset": 995, "seeds": 6}):
+        with pytest.raises(InputError, match="the sealed test split's"):
+            se._parse(_args(tmp_path, methods="efficient", **sealed))
+    se._parse(_args(tmp_path, methods="efficient", seed_offset=995, seeds=5))  # 995..999
+    with pytest.raises(InputError, match="--ledger"):
+        se._parse(_args(tmp_path, methods="efficient", split="test",
+                        ledger=tmp_path / "nope" / "ledger.csv"))
+    a = _args(tmp_path, methods="efficient", split="validation")
+    se._parse(a)
+    assert (a.seed_offset, a.lesion_seed) == (100, 1)

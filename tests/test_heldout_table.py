@@ -151,3 +151,33 @@ def test_merge_renames_replaces_and_orders(tmp_path):
     (other / "results.json").write_text(json.dumps(rx))
     with pytest.raises(SystemExit, match="protocol seed_offset"):
         hm.merge(dest, other, {}, {}, None)
+
+
+def test_a_test_split_row_absent_from_the_ledger_is_refused(tmp_path):
+    """A results folder of the test split prints only rows the ledger holds (same method
+    and settings hash), each with how often its settings met the test split."""
+    from lapjax.bench import splits
+
+    ht = _mod()
+    d = tmp_path / "t"
+    _write(d, "efficient", {1000: [(30_000, 0.96)], 1001: [(30_000, 0.97)]})
+    rep = json.loads((d / "results.json").read_text())
+    rep["protocol"] = {"split": "test", "seed_offset": 1000, "lesion_seed": 2}
+    rep["methods"][0]["settings_hash"] = "abc123abc123"
+    (d / "results.json").write_text(json.dumps(rep))
+    ledger = tmp_path / "ledger.csv"
+    with pytest.raises(SystemExit, match="not in the ledger"):
+        ht.load([d], ledger)  # no ledger at all
+    row = splits.ledger_row("efficient", {"x": 1}, budget=30_000, eval_every=5_000,
+                            smoke=False)
+    splits.append(ledger, row)  # another setting's line
+    with pytest.raises(SystemExit, match="'efficient' \\(settings hash abc123abc123\\)"):
+        ht.load([d], ledger)
+    splits.append(ledger, {**row, "settings_hash": "abc123abc123"})
+    rows, curves = ht.load([d], ledger)
+    assert rows[0]["test_runs"] == 1
+    assert "| `efficient` | 2 (from 1000; test runs: 1) |" in ht.table(rows, curves)
+    splits.append(ledger, {**row, "settings_hash": "abc123abc123", "smoke": 1})
+    assert ht.load([d], ledger)[0][0]["test_runs"] == 1, "a smoke run is no test run"
+    splits.append(ledger, {**row, "settings_hash": "abc123abc123"})
+    assert ht.load([d], ledger)[0][0]["test_runs"] == 2

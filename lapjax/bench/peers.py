@@ -286,7 +286,8 @@ def _curve_evaluate(evaluator, updates_at, clock: _CompileClock, t0: float, prog
         timing["eval_compile_s"] += dc
         timing["eval_s"] += time.time() - e0 - dc
         row = {"env_steps": int(step), "updates": updates_at(int(step)),
-               "elapsed_s": time.time() - t0, **summarize_eval(out)}
+               "elapsed_s": time.time() - t0, "eval_s": timing["eval_s"],
+               **summarize_eval(out)}
         curve.append(row)
         if progress is not None:
             progress(row)

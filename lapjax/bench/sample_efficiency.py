@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 from lapjax import jsonout
+from lapjax.bench import splits
 from lapjax.train import presets
 from lapjax.train import settings as settings_table
 from lapjax.errors import InputError
@@ -36,7 +37,7 @@ from lapjax.errors import InputError
 #: the efficient preset before the current one: update-to-data 2, a constant γ 0.9
 #: (when each earlier preset held: docs/results/presets.md)
 EFFICIENT_UTD_2 = {"updates_per_iter": 32, "gamma_gap_final": 1.0}
-#: the preset before that, as the development table and the first held-out table
+#: the preset before that, as the development table and the first validation table
 #: measured it: that at γ 0.98 and 100k env steps; its ablations keep both
 EFFICIENT_GAMMA_098 = {**EFFICIENT_UTD_2, "gamma": 0.98, "total_steps": 100_000}
 EFFICIENT_128_ENVS = {"num_envs": 128, "updates_per_iter": 1, "total_steps": 3_200_000,
@@ -146,13 +147,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"comma-separated subset of {','.join(ALL_METHODS)} (default: all "
                         "but the superseded presets' history; the sb3 methods where the "
                         "peers extra is installed)")
-    p.add_argument("--seeds", type=int, default=5, help="seeds per method (default 5)")
+    p.add_argument("--seeds", type=int, default=5, help="seeds per method (default 5; the test "
+                                                        "split: 10)")
     p.add_argument("--eval-every", type=int, default=10_000, help="env steps between evaluations")
     p.add_argument("--eval-n", type=int, default=1000, help="evaluation lesions (default 1000)")
-    p.add_argument("--lesion-seed", type=int, default=0, help="seed of the evaluation lesion set")
-    p.add_argument("--seed-offset", type=int, default=0,
+    p.add_argument("--split", choices=list(splits.SPLITS), default=None,
+                   help="development (seeds from 0, lesion seed 0), validation (from 100, "
+                        "lesion seed 1) or test (seeds 1000-1009, lesion seed 2, each "
+                        "method's fixed budget, a line per method in --ledger); the only "
+                        "way to the test split")
+    p.add_argument("--ledger", type=Path, default=splits.LEDGER,
+                   help=f"the test split's ledger (default {splits.LEDGER})")
+    p.add_argument("--lesion-seed", type=int, default=None,
+                   help="seed of the evaluation lesion set (default 0; not with --split)")
+    p.add_argument("--seed-offset", type=int, default=None,
                    help="first training seed: seeds OFFSET .. OFFSET + SEEDS - 1 (default 0; "
-                        "held-out reporting: 100 with --lesion-seed 1)")
+                        "not with --split)")
     p.add_argument("--budget", type=int, default=24_000,
                    help="env steps per seed of the paper methods (paper: 2000 x 600 = 1.2M)")
     p.add_argument("--budget-of", action="append", default=[], metavar="METHOD=STEPS",
@@ -252,21 +262,23 @@ def run_lapjax(method: str, settings: dict, *, seeds: int, eval_every: int, eval
     curves = {r["seed"]: [] for r in runs}
     episodes: list[list] = []
     counts = [0] * len(runs)
-    wall = 0.0
+    wall = eval_s = 0.0
     for c in range(bud.n_chunks):
         t1 = time.perf_counter()
         state, out = chunks[bud.iters_of(c)](state, hp, jnp.int32(c * cfg.chunk_iters))
         out = jax.device_get(out)
         driver.check_finite(out, runs, c * cfg.chunk_iters, n_env)
+        wall += time.perf_counter() - t1  # run time: training only, as every method's
+        t1 = time.perf_counter()
         ev = jax.device_get(eval_c(program.policy_params(state, s), hp, ekeys))
-        wall += time.perf_counter() - t1
+        eval_s += time.perf_counter() - t1
         episodes += [[method] + row[1:] for row in driver.episode_rows(
             out, runs, c * cfg.chunk_iters, n_env, counts)]
         env_steps = np.asarray(state.env_steps)
         updates = np.asarray(state.updates)
         for r, (run, st) in enumerate(zip(runs, summarize_runs(ev, len(runs)))):
             curves[run["seed"]].append({"env_steps": int(env_steps[r]), "updates": int(updates[r]),
-                                        "wall_s": wall, **st})
+                                        "wall_s": wall, "eval_s": eval_s, **st})
         if log:
             succ = [curves[run["seed"]][-1]["success_rate"] for run in runs]
             log(f"{method}: {int(env_steps[0]):>8} env steps  eval success "
@@ -361,9 +373,11 @@ def run_peer(method: str, *, seeds: int, eval_every: int, eval_n: int, lesion_se
                                    eval_n=eval_n, hparams=hp, **task)
         # time of an evaluation point = seconds since the call started minus all of the
         # call's compilation (brax compiles during its first epoch, before any point
-        # past step 0), so it is run time like the lapjax methods' wall_s
+        # past step 0) and the evaluations so far, so it is training time as the lapjax
+        # methods' wall_s
         comp = float(res.get("compile_s", 0.0))
-        curves[seed] = [{**p, "wall_s": max(p.get("elapsed_s", math.nan) - comp, 0.0)}
+        curves[seed] = [{**p, "wall_s": max(p.get("elapsed_s", math.nan) - comp
+                                            - p.get("eval_s", 0.0), 0.0)}
                         for p in res["curve"]]
         params = res.get("params_count_total", res.get("params_count"))
         compile_s.append(float(res.get("compile_s", math.nan)))
@@ -547,6 +561,8 @@ def _protocol(args, method: str, budget: int) -> dict:
              "smoke": bool(args.smoke)}
     if args.seed_offset:  # absent at 0, as in the files written before the flag existed
         proto["seed_offset"] = args.seed_offset
+    if args.split:  # absent without --split, as in the files written before the flag
+        proto["split"] = args.split
     return proto
 
 
@@ -560,6 +576,7 @@ def _parse(args) -> tuple[list[str], dict, str | None]:
         args.methods = ",".join(m for m in DEFAULT_METHODS if m not in SB3_VARIANTS or have_sb3)
         if not have_sb3:
             note = f"{', '.join(SB3_VARIANTS)} left out: {sb3_peer.INSTALL_HINT}"
+    _resolve_split(args)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     bad = [m for m in methods if m not in ALL_METHODS]
     if bad or not methods:
@@ -606,7 +623,48 @@ def _parse(args) -> tuple[list[str], dict, str | None]:
     if not 0 <= args.seed_offset <= settings_table.SEED_MAX - top + 1:
         raise InputError(f"--seed-offset: got {args.seed_offset}, allowed 0.."
                          f"{settings_table.SEED_MAX - top + 1} with {top} seeds")
+    if args.split == "test":
+        splits.check_ledger(args.ledger)
+        budgets = {m: test_budget(m)[0] for m in methods}
+        args.eval_every_of = {m: test_budget(m)[1] for m in methods}
+    else:
+        splits.check_sealed(args.seed_offset, top, args.lesion_seed,
+                            "--seed-offset/--seeds/--lesion-seed")
     return methods, budgets, note
+
+
+def test_budget(method: str) -> tuple[int, int]:
+    """(env steps, evaluation interval) of a method on the test split."""
+    on_policy = method in PEER_VARIANTS and PEER_VARIANTS[method][0] == "ppo"
+    return splits.TEST_BUDGET["ppo" if on_policy else "off-policy"]
+
+
+#: the flags the test split fixes itself (its seeds, lesions, budgets and intervals)
+_TEST_FIXED = ("seeds", "seed_offset", "lesion_seed", "budget", "budget_of", "seeds_of",
+               "eval_every", "eval_every_of")
+
+
+def _resolve_split(args) -> None:
+    """``--split``: its seeds and lesion seed (and on the test split its seed count);
+    the flags it fixes are refused beside it.  Without it: seeds from 0, lesion seed 0."""
+    if args.split is None:
+        args.seed_offset = 0 if args.seed_offset is None else args.seed_offset
+        args.lesion_seed = 0 if args.lesion_seed is None else args.lesion_seed
+        return
+    fixed = ("seed_offset", "lesion_seed") if args.split != "test" else _TEST_FIXED
+    given = [k for k in fixed if getattr(args, k) not in (None, [], _DEFAULTS.get(k))]
+    if given:
+        flag = "--" + given[0].replace("_", "-")
+        raise InputError(f"{flag}: not allowed with --split {args.split}, which sets the "
+                         f"seeds, lesions{' and budgets' if args.split == 'test' else ''}")
+    args.seed_offset = splits.SPLITS[args.split]["seed_offset"]
+    args.lesion_seed = splits.SPLITS[args.split]["lesion_seed"]
+    if args.split == "test":
+        args.seeds = splits.TEST_SEEDS
+
+
+#: the defaults of the flags --split fixes (a flag left at its default was not given)
+_DEFAULTS = {"seeds": 5, "eval_every": 10_000, "budget": 24_000}
 
 
 def _per_method(items: list[str], flag: str, what: str) -> dict[str, int]:
@@ -628,6 +686,7 @@ def run(args) -> int:
         args.eval_every, args.eval_n = min(args.eval_every, 1000), min(args.eval_n, 16)
         args.eval_every_of = {m: min(v, 1000) for m, v in args.eval_every_of.items()}
         args.budget = min(args.budget, 2000)
+        budgets = {m: min(v, 2000) for m, v in budgets.items()}
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -685,6 +744,12 @@ def run(args) -> int:
                              eval_n=args.eval_n, lesion_seed=args.lesion_seed,
                              seed_offset=args.seed_offset, log=log)
         res["protocol"] = proto
+        res["settings_hash"] = splits.settings_hash(wanted)
+        if args.split == "test":  # every run on the sealed split is a line of the ledger
+            splits.append(args.ledger, splits.ledger_row(
+                m, wanted, budget=budget, eval_every=eval_every, smoke=args.smoke,
+                seeds=seeds))
+            log(f"{m}: test-split run recorded in {args.ledger}")
         tmp = path.with_suffix(".tmp")
         tmp.write_text(jsonout.dumps(res))
         tmp.replace(path)
@@ -692,13 +757,16 @@ def run(args) -> int:
 
     # each row says its own protocol: with --seeds-of / --eval-every-of / --budget-of the
     # methods of one invocation differ in seeds, evaluation interval and budget
-    rows = [{**summarize_method(r), "protocol": r["protocol"]} for r in results]
+    rows = [{**summarize_method(r), "protocol": r["protocol"],
+             **({"settings_hash": r["settings_hash"]} if "settings_hash" in r else {})}
+            for r in results]
     from lapjax.runs.devices import device_record
 
     report = {"device": device_record(),
               # the invocation's flags; a method's own seeds, interval and budget are in
               # its row's "protocol"
-              "protocol": {"seeds": args.seeds, "seed_offset": args.seed_offset,
+              "protocol": {**({"split": args.split} if args.split else {}),
+                           "seeds": args.seeds, "seed_offset": args.seed_offset,
                            "eval_every": args.eval_every,
                            "eval_n": args.eval_n, "lesion_seed": args.lesion_seed,
                            "task": "5 mm / 0.05 rad per step / 600 steps, random lesions",

@@ -277,8 +277,9 @@ def train_sb3(*, seed: int, total_steps: int, eval_every: int, lesion_seed: int,
         t = time.time()
         row = summarize_eval(evaluate_sb3(model, base, params, keys))
         timing["eval_s"] += time.time() - t
+        # elapsed_s and the evaluations' eval_s so far, as brax's curve rows
         row = {"env_steps": n_steps, "updates": int(model._n_updates),
-               "elapsed_s": time.time() - t0 - timing["eval_s"], **row}
+               "elapsed_s": time.time() - t0, "eval_s": timing["eval_s"], **row}
         curve.append(row)
         if progress:
             progress(row)

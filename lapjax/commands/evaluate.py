@@ -31,6 +31,9 @@ def evaluate_run(run_dir, lesion_seed: int | None = None, n: int | None = None) 
         raise InputError(f"--n: got {n}, allowed >= 1")
     if lesion_seed is not None and not 0 <= lesion_seed <= 2**32 - 1:
         raise InputError(f"--lesion-seed: got {lesion_seed}, allowed 0..{2**32 - 1}")
+    from lapjax.train.splits import check_sealed
+
+    check_sealed(None, None, lesion_seed, "--lesion-seed")
     settings, runs, env, prog, hp, state = rundir.load_run(run_dir)
     seed = settings["lesion_seed"] if lesion_seed is None else lesion_seed
     n = settings["eval_n"] if n is None else n

@@ -65,6 +65,11 @@ def resolve(args) -> tuple[dict, dict]:
             raise InputError(f"--{k.replace('_', '-')}: got {v}, allowed >= 1")
     settings = presets.apply_overrides(settings, flags, flag="flag")
     settings = presets.apply_overrides(settings, presets.parse_sets(args.set))
+    from lapjax.train import settings as table
+    from lapjax.train.splits import check_sealed
+
+    check_sealed(table.value(settings, "seed_offset"), table.value(settings, "seeds"),
+                 table.value(settings, "lesion_seed"), "--set seed_offset/lesion_seed")
     return settings, {}
 
 

@@ -28,6 +28,7 @@ from pathlib import Path
 from lapjax import jsonout
 from lapjax.train import presets
 from lapjax.train import settings as table
+from lapjax.train.splits import check_sealed
 from lapjax.errors import InputError
 
 SWEEP_FORMAT = 1
@@ -185,6 +186,8 @@ def groups(spec: SweepSpec) -> list[dict]:
         s = presets.apply_overrides(base, choice, flag="[static]")
         table.check_agent_keys(spec.axes, table.value(s, "agent"), "[grid]")
         table.validate({**s, **spec.axes})  # every grid value against this group
+        check_sealed(table.value(s, "seed_offset"), table.value(s, "seeds"),
+                     table.value(s, "lesion_seed"), "[set] seed_offset/lesion_seed")
         out.append(s)
     return out
 
