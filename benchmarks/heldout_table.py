@@ -273,7 +273,9 @@ def main(argv=None) -> None:
         print()
         print(table(history, curves).rsplit("\n", 1)[0])  # without the paper's row
         print()
-    print(improvement_table(improvements(curves, every_pair=a.every_pair)))
+    names = {r["method"] for r in current}  # the pairs of the current methods only
+    print(improvement_table(improvements({m: c for m, c in curves.items() if m in names},
+                                         every_pair=a.every_pair)))
     if a.png:
         test = any(r["protocol"].get("split") == "test" for r in rows)
         plot(curves, a.png, "test seeds 1000-1009, lesion seed 2" if test else

@@ -46,7 +46,7 @@ def test_every_method_has_a_valid_setting():
         for smoke in (False, True):
             s = se.method_settings(m, budget=2000, smoke=smoke)
             assert s["total_steps"] >= 1 and s["seeds"] >= 1, m
-        if m in se.VARIANTS:
+        if m in se.VARIANTS and m not in se.TUNED:  # a tuned value may equal the preset's
             got = se.run_settings(se.method_settings(m, budget=0, smoke=False), **kw)
             changed = {k for k in set(got) | set(base) if got.get(k) != base.get(k)}
             assert changed == set(se.VARIANTS[m]), (m, changed)

@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 from lapjax import jsonout
-from lapjax.bench import splits
+from lapjax.bench import splits, tuning
 from lapjax.train import presets
 from lapjax.train import settings as settings_table
 from lapjax.errors import InputError
@@ -116,6 +116,19 @@ TASK_KEYS = ("reward", "action_cost")  # --peer-set keys that change the task, n
 #: (the task's best reward); sb3-td3-her-paper learns the paper reward, no action cost
 SB3_VARIANTS: dict[str, dict] = {"sb3-td3-her": {},
                                  "sb3-td3-her-paper": {"reward": "paper", "action_cost": 0.0}}
+#: every method's winner of the tuning protocol (lapjax.bench.tuning, lapjax/bench/tuned.json),
+#: as ``<method>-tuned``: lapjax's agents over the efficient preset, the peers over their
+#: base variant (none before the protocol has been scored)
+TUNED: dict[str, tuple[str, dict]] = tuning.tuned_methods()
+TUNED_LAPJAX = {n: ov for n, (m, ov) in TUNED.items() if m in tuning.LAPJAX_AGENTS}
+for _name, (_m, _ov) in TUNED.items():
+    if _m in ("brax-sac", "brax-ppo"):
+        _trainer, _kw, _ = PEER_VARIANTS[tuning.PEER_BASE[_m]]
+        PEER_VARIANTS[_name] = (_trainer, {**_kw, **_ov}, BEST_TASK)
+    elif _m == "sb3-td3-her":
+        SB3_VARIANTS[_name] = dict(_ov)
+VARIANTS.update(TUNED_LAPJAX)
+LAPJAX_METHODS += list(TUNED_LAPJAX)
 PEER_METHODS = [*PEER_VARIANTS, *SB3_VARIANTS]
 HISTORY_METHODS = list(HISTORY)
 #: the --methods default: the current presets, their ablations and the peers
