@@ -65,6 +65,8 @@ def test_the_committed_sweep_files_are_the_draw_and_valid_settings(agent):
         (s,) = sweep.groups(spec)
         assert s["agent"] == agent and s["seeds"] == 2 and s["seed_offset"] == 0
         assert s["lesion_seed"] == 0 and s["total_steps"] == 20_000
+        # every chunk of whole vector steps ends with an evaluation: 4,992, 9,984, ...
+        assert s["eval_every"] == s["chunk_steps"] == 4992 and 4992 % s["num_envs"] == 0
         assert s["gamma"] == cfg["gamma"] and s["critic_lr"] == cfg["lr"]
         assert s["updates_per_iter"] == 16 * cfg["utd"] and s["n_step"] == cfg["n_step"]
         assert tuple(s["hidden"]) == (cfg["width"],) * 2

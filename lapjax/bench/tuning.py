@@ -125,6 +125,9 @@ def overrides(method: str, cfg: dict) -> dict:
 def sweep_text(method: str, i: int, cfg: dict) -> str:
     """The ``lapjax sweep`` file of a lapjax agent's configuration ``i``."""
     budget, every = BUDGET[kind(method)]
+    # whole vector steps of the recipe's 16 envs: a chunk of 4,992 env steps is one
+    # evaluation interval, so every chunk ends with an evaluation (the first at 4,992)
+    every -= every % 16
     lines = [f"# Tuning protocol (lapjax.bench.tuning): {method}, configuration {i} of "
              f"{N_CONFIGS} (Sobol seed {SOBOL_SEED}): " + ", ".join(
                  f"{k} {v}" for k, v in cfg.items()),
