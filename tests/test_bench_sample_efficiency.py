@@ -751,3 +751,22 @@ def test_the_test_split_is_sealed_and_every_run_is_a_ledger_line(tmp_path, monke
     a = _args(tmp_path, methods="efficient", split="validation")
     se._parse(a)
     assert (a.seed_offset, a.lesion_seed) == (100, 1)
+
+
+def test_the_test_split_script_runs_every_tuned_winner_and_nothing_else(tmp_path):
+    """benchmarks/test_split.sh: --split test with every method's tuned winner
+    (lapjax.bench.tuning.TUNED_NAMES) and no flag that the split fixes itself."""
+    import argparse
+    import shlex
+
+    from lapjax.bench import tuning
+
+    text = (ROOT / "benchmarks" / "test_split.sh").read_text().replace("\\\n", " ")
+    line = next(x for x in text.splitlines() if x.startswith("exec lapjax bench sample-efficiency"))
+    argv = shlex.split(line.replace('"$OUT"', str(tmp_path)))[4:]
+    p = argparse.ArgumentParser()
+    se.add_arguments(p)
+    args = p.parse_args(argv)
+    assert args.split == "test"
+    assert args.methods.split(",") == [tuning.TUNED_NAMES[m] for m in tuning.SPACES]
+    assert all(getattr(args, k) in (None, [], se._DEFAULTS.get(k)) for k in se._TEST_FIXED)
