@@ -27,6 +27,9 @@ def main():
     ap.add_argument("--lesion-seed", type=int, default=None)
     ap.add_argument("--n", type=int, default=1000)
     a = ap.parse_args()
+    from lapjax.train.splits import check_sealed
+
+    check_sealed(None, None, a.lesion_seed, "--lesion-seed")
     settings, runs, env, prog, hp, state = rundir.load_run(a.run_dir)
     actor = jax.tree.map(lambda x: x[0], program.policy_params(state, settings))
     agent = prog.trainer.agent

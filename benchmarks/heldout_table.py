@@ -44,9 +44,10 @@ def _s(x) -> str:
 
 
 def load(dirs: list[Path], ledger: Path | None = None) -> tuple[list[dict], dict]:
-    """Every directory's rows and curves.  A test-split row must be a line of the ledger
-    (``ledger``, default docs/results/test_ledger.csv: the same method and settings hash),
-    else SystemExit; it carries ``test_runs``, how often its settings met the test split."""
+    """Every directory's rows and curves.  A test-split row must be a finished run of the
+    ledger (``ledger``, default docs/results/test_ledger.csv: the same settings hash), else
+    SystemExit; it carries ``test_runs``, how often its settings met the test split, and
+    ``test_runs_named``, how often its method name did."""
     from lapjax.bench import splits
 
     rows, curves = [], {}
@@ -58,12 +59,12 @@ def load(dirs: list[Path], ledger: Path | None = None) -> tuple[list[dict], dict
             if row["protocol"].get("split") == "test":
                 lines = splits.read(ledger or splits.LEDGER) or []
                 h = row.get("settings_hash")
-                if not any(ln["method"] == row["method"] and ln["settings_hash"] == h
-                           for ln in lines):
+                if not splits.finished(lines, h):
                     raise SystemExit(f"{d}: the test-split row {row['method']!r} (settings "
-                                     f"hash {h}) is not in the ledger "
+                                     f"hash {h}) is not a finished run of the ledger "
                                      f"{ledger or splits.LEDGER}; refusing to print it")
                 row["test_runs"] = splits.times_run(lines, h)
+                row["test_runs_named"] = splits.times_run(lines, method=row["method"])
             rows.append(row)
         with open(d / "curves.csv") as fh:
             for r in csv.DictReader(fh):
@@ -185,6 +186,8 @@ def table(rows: list[dict], curves: dict) -> str:
         succ = [success_at(curves[r["method"]], x) for x in AT]
         # how often these settings met the test split (the goal: once)
         runs = f"; test runs: {r['test_runs']}" if "test_runs" in r else ""
+        if r.get("test_runs_named", r.get("test_runs")) != r.get("test_runs"):
+            runs += f", {r['test_runs_named']} under this name"
         out.append(
             f"| `{r['method']}` | {r['seeds']} (from {r['protocol'].get('seed_offset', 0)}"
             f"{runs}) | "

@@ -49,6 +49,15 @@ def _config_dir(out: Path, method: str, i: int) -> Path:
     return out / method / f"c{i}"
 
 
+def _check_settings(path: Path, cfg: dict) -> dict:
+    """A finished configuration's result, refused unless it ran today's draw of it."""
+    res = json.loads(path.read_text())
+    if res.get("settings") != cfg:
+        raise SystemExit(f"{path}: ran {res.get('settings')}, but the protocol's configuration "
+                         f"is now {cfg}; move the old results away")
+    return res
+
+
 def run(method: str, configs: list[int], out: Path) -> None:
     from lapjax import jsonout
     from lapjax.bench import sample_efficiency as se
@@ -58,6 +67,7 @@ def run(method: str, configs: list[int], out: Path) -> None:
     for i in configs:
         d = _config_dir(out, method, i)
         if (d / "curves.json").exists():
+            _check_settings(d / "curves.json", cfgs[i])
             print(f"{method} c{i}: finished earlier", file=sys.stderr)
             continue
         d.mkdir(parents=True, exist_ok=True)
@@ -97,7 +107,7 @@ def score(out: Path, write: bool) -> None:
             f = _config_dir(out, m, i) / "curves.json"
             if not f.exists():
                 continue
-            res = json.loads(f.read_text())
+            res = _check_settings(f, cfg)
             curves = {int(s): [tuple(p) for p in c] for s, c in res["curves"].items()}
             sc = tuning.score(curves, budget)
             scored.append((i, sc))

@@ -324,10 +324,12 @@ def _heldout_args(out):
 
 
 def test_the_heldout_script_reuses_the_committed_peer_results(monkeypatch, tmp_path):
-    """benchmarks/heldout.sh is one valid invocation of every held-out method, and each
-    peer result committed in docs/results/heldout records that method's current settings
-    and the script's protocol for it: a rerun of the script reuses it (and a peer whose
-    defaults changed fails here until its result is rerun)."""
+    """benchmarks/heldout.sh is one valid invocation of every validation method, and each
+    brax peer result committed in docs/results/heldout records that method's current
+    settings and the script's protocol for it: a rerun of the script reuses it (and a peer
+    whose defaults changed fails here until its result is rerun).  The SB3 results ran
+    on the goal env that ended episodes at success: their settings lack the convention the
+    method records now, so a rerun trains them again."""
     from lapjax.bench import sb3_peer
 
     monkeypatch.setattr(sb3_peer, "require", lambda method: None)  # the suite has no torch
@@ -345,6 +347,11 @@ def test_the_heldout_script_reuses_the_committed_peer_results(monkeypatch, tmp_p
         old = json.loads(f.read_text())
         proto = se._protocol(args, m, budgets[m])
         assert old["protocol"] == proto, m
+        if m in se.SB3_VARIANTS:  # trained when the goal env ended episodes at success
+            assert "goal_env" not in old["settings"], m
+            assert se.peer_settings(m, total_steps=budgets[m], eval_every=proto["eval_every"],
+                                    smoke=False)["goal_env"].startswith("no termination"), m
+            continue
         assert old["settings"] == se.peer_settings(m, total_steps=budgets[m],
                                                    eval_every=proto["eval_every"],
                                                    smoke=False), m
@@ -696,10 +703,23 @@ def test_peer_set_reaches_the_sb3_method_and_its_recorded_settings(tmp_path, mon
     assert se.run(p.parse_args(tuned)) == 0 and len(seen) == 2, "same settings: reused"
 
 
+def _plain_args(out, **kw):
+    """Parsed flags without --smoke (the test split refuses it)."""
+    import argparse
+
+    p = argparse.ArgumentParser()
+    se.add_arguments(p)
+    argv = ["--out", str(out), "--no-plot"]
+    for k, v in kw.items():
+        argv += [f"--{k.replace('_', '-')}", str(v)]
+    return p.parse_args(argv)
+
+
 def test_the_test_split_is_sealed_and_every_run_is_a_ledger_line(tmp_path, monkeypatch):
     """--split test trains seeds 1000-1009 on lesion seed 2 at each kind's fixed budget
-    and appends one ledger line per method run (none for a reused result); the flags it
-    fixes are refused beside it, and without it the test seeds and lesions are refused."""
+    and appends a started line before each method runs and a finished line after (none
+    for a reused result); the flags it fixes are refused beside it, it needs --methods,
+    and without it the test seeds and lesions are refused."""
     from lapjax.bench import peers, splits
     from lapjax.errors import InputError
 
@@ -713,13 +733,14 @@ def test_the_test_split_is_sealed_and_every_run_is_a_ledger_line(tmp_path, monke
         "compile_s": 0.0, "hparams": {}, "wall_s": 1.0, "params_count_total": 1})
     ledger = tmp_path / "ledger.csv"
     out = tmp_path / "out"
-    args = _args(out, methods="efficient,ppo-256", split="test", ledger=ledger)
-    args.smoke = False  # the stubs train nothing: the test split's real budgets
-    assert se.run(args) == 0
+    assert se.run(_plain_args(out, methods="efficient,ppo-256", split="test",
+                              ledger=ledger)) == 0
     assert calls == [("efficient", 1000, 10)]
     assert seen == [(sd, 1_000_000, 50_000, 2) for sd in range(1000, 1010)]
     lines = splits.read(ledger)
-    assert [ln["method"] for ln in lines] == ["efficient", "ppo-256"]
+    assert [(ln["status"], ln["method"]) for ln in lines] == [
+        ("started", "efficient"), ("finished", "efficient"), ("started", "ppo-256"),
+        ("finished", "ppo-256")]
     rep = json.loads((out / "results.json").read_text())
     assert rep["protocol"]["split"] == "test" and rep["protocol"]["lesion_seed"] == 2
     rows = {r["method"]: r for r in rep["methods"]}
@@ -728,29 +749,36 @@ def test_the_test_split_is_sealed_and_every_run_is_a_ledger_line(tmp_path, monke
     for ln in lines:
         assert ln["settings_hash"] == rows[ln["method"]]["settings_hash"]
         assert ln["seeds"] == "10" and ln["lesion_seed"] == "2" and ln["smoke"] == "0"
-        assert ln["commit"] and ln["machine"] and ln["date"].endswith("Z")
+        assert ln["eval_n"] == "1000" and ln["commit"] and ln["machine"]
+        assert ln["date"].endswith("Z")
     assert splits.times_run(lines, rows["efficient"]["settings_hash"]) == 1
     # a second invocation into the same folder reuses both: no new line
-    args = _args(out, methods="efficient,ppo-256", split="test", ledger=ledger)
-    args.smoke = False
-    assert se.run(args) == 0 and len(splits.read(ledger)) == 2 and len(calls) == 1
-    # the split fixes its seeds, lesions and budgets; without it, they are sealed
-    for extra in ({"seeds": 3}, {"lesion_seed": 2}, {"budget_of": "efficient=100"},
-                  {"eval_every": 1000}, {"seed_offset": 1000}):
+    assert se.run(_plain_args(out, methods="efficient,ppo-256", split="test",
+                              ledger=ledger)) == 0
+    assert len(splits.read(ledger)) == 4 and len(calls) == 1
+    # the split fixes its seeds, lesions, budgets, evaluation set and settings
+    for extra in ({"seeds": 5}, {"lesion_seed": 2}, {"budget_of": "efficient=100"},
+                  {"eval_every": 1000}, {"seed_offset": 1000}, {"eval_n": 1000},
+                  {"peer_set": "sac:learning_rate=1"}):
         with pytest.raises(InputError, match="not allowed with --split test"):
-            se._parse(_args(tmp_path, methods="efficient", split="test", ledger=ledger,
-                            **extra))
+            se._parse(_plain_args(tmp_path, methods="efficient", split="test", ledger=ledger,
+                                  **extra))
+    with pytest.raises(InputError, match="--smoke: not allowed with --split test"):
+        se._parse(_args(tmp_path, methods="efficient", split="test", ledger=ledger))
+    with pytest.raises(InputError, match="--methods: got none"):
+        se._parse(_plain_args(tmp_path, split="test", ledger=ledger))
     for sealed in ({"lesion_seed": 2}, {"seed_offset": 1005, "seeds": 2},
                    {"seed_offset": 995, "seeds": 6}):
         with pytest.raises(InputError, match="the sealed test split's"):
             se._parse(_args(tmp_path, methods="efficient", **sealed))
     se._parse(_args(tmp_path, methods="efficient", seed_offset=995, seeds=5))  # 995..999
     with pytest.raises(InputError, match="--ledger"):
-        se._parse(_args(tmp_path, methods="efficient", split="test",
-                        ledger=tmp_path / "nope" / "ledger.csv"))
+        se._parse(_plain_args(tmp_path, methods="efficient", split="test",
+                              ledger=tmp_path / "nope" / "ledger.csv"))
     a = _args(tmp_path, methods="efficient", split="validation")
     se._parse(a)
-    assert (a.seed_offset, a.lesion_seed) == (100, 1)
+    assert (a.seed_offset, a.lesion_seed, a.seeds) == (100, 1, 5)
+    assert "split" not in se._protocol(a, "efficient", 1000), "the validation seeds' files"
 
 
 def test_the_test_split_script_runs_every_tuned_winner_and_nothing_else(tmp_path):
@@ -769,4 +797,4 @@ def test_the_test_split_script_runs_every_tuned_winner_and_nothing_else(tmp_path
     args = p.parse_args(argv)
     assert args.split == "test"
     assert args.methods.split(",") == [tuning.TUNED_NAMES[m] for m in tuning.SPACES]
-    assert all(getattr(args, k) in (None, [], se._DEFAULTS.get(k)) for k in se._TEST_FIXED)
+    assert all(getattr(args, k) in (None, [], False) for k in se._TEST_FIXED)

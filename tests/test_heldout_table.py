@@ -166,18 +166,26 @@ def test_a_test_split_row_absent_from_the_ledger_is_refused(tmp_path):
     rep["methods"][0]["settings_hash"] = "abc123abc123"
     (d / "results.json").write_text(json.dumps(rep))
     ledger = tmp_path / "ledger.csv"
-    with pytest.raises(SystemExit, match="not in the ledger"):
+    with pytest.raises(SystemExit, match="not a finished run of the ledger"):
         ht.load([d], ledger)  # no ledger at all
-    row = splits.ledger_row("efficient", {"x": 1}, budget=30_000, eval_every=5_000,
-                            smoke=False)
+    kw = dict(budget=30_000, eval_every=5_000, smoke=False, eval_n=1000)
+    row = splits.ledger_row("finished", "efficient", {"x": 1}, **kw)
     splits.append(ledger, row)  # another setting's line
     with pytest.raises(SystemExit, match="'efficient' \\(settings hash abc123abc123\\)"):
         ht.load([d], ledger)
-    splits.append(ledger, {**row, "settings_hash": "abc123abc123"})
+    mine = {**row, "settings_hash": "abc123abc123"}
+    splits.append(ledger, {**mine, "status": "started"})
+    with pytest.raises(SystemExit, match="not a finished run"):
+        ht.load([d], ledger)  # started, never finished
+    splits.append(ledger, mine)
     rows, curves = ht.load([d], ledger)
     assert rows[0]["test_runs"] == 1
     assert "| `efficient` | 2 (from 1000; test runs: 1) |" in ht.table(rows, curves)
-    splits.append(ledger, {**row, "settings_hash": "abc123abc123", "smoke": 1})
+    splits.append(ledger, {**mine, "status": "started", "smoke": 1})
     assert ht.load([d], ledger)[0][0]["test_runs"] == 1, "a smoke run is no test run"
-    splits.append(ledger, {**row, "settings_hash": "abc123abc123"})
+    splits.append(ledger, {**mine, "status": "started"})  # an interrupted second look
     assert ht.load([d], ledger)[0][0]["test_runs"] == 2
+    # other settings under the same name met the test split too: the table says so
+    splits.append(ledger, {**row, "status": "started"})
+    rows, curves = ht.load([d], ledger)
+    assert "(from 1000; test runs: 2, 3 under this name) |" in ht.table(rows, curves)

@@ -8,8 +8,9 @@ target: the reward and the completion flag of
 :meth:`lapjax.env.laparoscope.LaparoscopeEnv.goal_transition` (what
 :func:`lapjax.agents.her.nstep_transitions` computes for a relabelled goal) and
 ``r + gamma * mask * Q'`` with Q' SB3's own target critics.  With the goal env's default
-(no termination on success) SB3 bootstraps every row, as that MDP demands, and agrees
-with lapjax's target on every row that is not a completion.  With
+(no termination on success) SB3 bootstraps every row, as that MDP demands: it agrees with
+lapjax's target on every relabelled row that is not a completion and exceeds it by
+``gamma * Q'`` on a relabelled completion, where lapjax's own MDP ends.  With
 ``terminate_on_success=True`` a relabelled completion is bootstrapped by SB3 although
 that MDP ends there: the defect the default removes.  Needs the ``peers`` extra.
 """
@@ -131,7 +132,8 @@ def _targets(model, env, base, params):
     return {"ids": ids, "reward": data.rewards.numpy()[:, 0], "done": data.dones.numpy()[:, 0],
             "target": got["target"], "q_next": q_next, "lapjax_reward": r,
             "lapjax_terminal": success, "relabeled": relabeled,
-            "stored": (buf.dones[:n, 0], buf.timeouts[:n, 0])}
+            "stored": (buf.dones[:n, 0], buf.timeouts[:n, 0]),
+            "env_reward": buf.rewards[ids, 0]}
 
 
 def test_sb3_targets_agree_with_lapjax_her_on_the_default_goal_env():
@@ -139,6 +141,8 @@ def test_sb3_targets_agree_with_lapjax_her_on_the_default_goal_env():
     t = _targets(model, env, base, params)
     np.testing.assert_allclose(t["reward"], t["lapjax_reward"], rtol=1e-6, atol=1e-6)
     relabeled, success = t["relabeled"], t["lapjax_terminal"] > 0.5
+    # the episode's own goal: the reward the env's step returned (SB3 stored it)
+    np.testing.assert_array_equal(t["reward"][~relabeled], t["env_reward"][~relabeled])
     assert relabeled.sum() > 300 and (relabeled & success).sum() > 0
     assert (relabeled & ~success).sum() > 50
     done, timeout = t["stored"]
@@ -152,6 +156,11 @@ def test_sb3_targets_agree_with_lapjax_her_on_the_default_goal_env():
     lapjax_target = t["lapjax_reward"] + GAMMA * mask * t["q_next"]
     keep = relabeled & ~success
     np.testing.assert_allclose(t["target"][keep], lapjax_target[keep], rtol=1e-5, atol=1e-5)
+    # a relabelled completion: lapjax's MDP ends there, this env's goes on, so SB3's
+    # target is lapjax's plus the bootstrap gamma * Q'
+    done = relabeled & success
+    np.testing.assert_allclose(t["target"][done] - lapjax_target[done],
+                               GAMMA * t["q_next"][done], rtol=1e-5, atol=1e-5)
     # the IK episode reached its target and held it: real successes, no real terminal
     assert (t["lapjax_terminal"][~relabeled & (t["ids"] < LENGTH)] > 0.5).any()
 

@@ -158,19 +158,23 @@ def test_rank_test_is_scipys_exact_mann_whitney_without_ties():
         assert stats.rank_test_p(a, b) == pytest.approx(want, rel=1e-9)
 
 
-def test_rank_test_with_censored_ties_counts_every_split():
-    """Censored seeds (inf) tie with each other: the p is the direct count of the splits of
-    the pooled seeds whose |U - nm/2| is at least the observed one."""
+@pytest.mark.parametrize("a,b", [
+    ([math.inf, math.inf, 30e3, 20e3], [math.inf, 45e3, 50e3]),  # censored seeds tie
+    ([1, 1, 1, 2], [1, 1, 3]),  # ties make the null distribution of U asymmetric
+    ([0, 0, 0, 1, 1], [0, 1, 1, 1, 1, 1]),
+    ([0.9, 0.95, 0.97], [0.9, 0.95, 0.97]),  # no difference: p = 1
+])
+def test_rank_test_with_ties_counts_every_split(a, b):
+    """With ties (censored seeds, equal success rates) the p is the direct count of the
+    splits of the pooled seeds whose |U - nm/2| is at least the observed one."""
     import itertools
 
-    a = [math.inf, math.inf, 30e3, 20e3]
-    b = [math.inf, 45e3, 50e3]
-    pooled = a + b
+    pooled, n = list(a) + list(b), len(a)
     obs = abs(stats.probability_of_improvement(a, b) - 0.5)
     hits = total = 0
-    for idx in itertools.combinations(range(7), 4):
+    for idx in itertools.combinations(range(len(pooled)), n):
         x = [pooled[i] for i in idx]
-        y = [pooled[i] for i in range(7) if i not in idx]
+        y = [pooled[i] for i in range(len(pooled)) if i not in idx]
         hits += abs(stats.probability_of_improvement(x, y) - 0.5) >= obs - 1e-12
         total += 1
     assert stats.rank_test_p(a, b) == pytest.approx(hits / total)

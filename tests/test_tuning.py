@@ -138,13 +138,19 @@ def test_the_tune_script_scores_finished_configurations(tmp_path, monkeypatch):
         d.mkdir(parents=True)
         y = 0.1 * i if i != 5 else 0.99
         curves = {s: [[0, 0.0], [4992, y], [9984, y], [14976, y], [19968, y]] for s in (0, 1)}
-        (d / "curves.json").write_text(json.dumps({"curves": curves}))
+        (d / "curves.json").write_text(json.dumps({"settings": cfg, "curves": curves}))
     (out / "sac" / "c0").mkdir(parents=True)  # one sac configuration only
     (out / "sac" / "c0" / "curves.json").write_text(json.dumps(
-        {"curves": {"0": [[4992, 1.0], [9984, 1.0], [14976, 1.0], [19968, 1.0]]}}))
+        {"settings": tuning.draw("sac")[0],
+         "curves": {"0": [[4992, 1.0], [9984, 1.0], [14976, 1.0], [19968, 1.0]]}}))
     tune.score(out, write=True)
     won = json.loads((tmp_path / "tuned.json").read_text())
     assert set(won) == {"td3"} and won["td3"]["index"] == 5
     assert won["td3"]["config"] == tuning.draw("td3")[5]
     rows = (tmp_path / "results" / "scores.csv").read_text().splitlines()
     assert len(rows) == 1 + 8 + 1
+    # a result of another draw (the space or the seed changed since) is refused
+    (out / "sac" / "c0" / "curves.json").write_text(json.dumps(
+        {"settings": tuning.draw("sac")[1], "curves": {}}))
+    with pytest.raises(SystemExit, match="the protocol's configuration is now"):
+        tune.score(out, write=False)

@@ -160,10 +160,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"comma-separated subset of {','.join(ALL_METHODS)} (default: all "
                         "but the superseded presets' history; the sb3 methods where the "
                         "peers extra is installed)")
-    p.add_argument("--seeds", type=int, default=5, help="seeds per method (default 5; the test "
+    p.add_argument("--seeds", type=int, default=None, help="seeds per method (default 5; the test "
                                                         "split: 10)")
-    p.add_argument("--eval-every", type=int, default=10_000, help="env steps between evaluations")
-    p.add_argument("--eval-n", type=int, default=1000, help="evaluation lesions (default 1000)")
+    p.add_argument("--eval-every", type=int, default=None,
+                   help="env steps between evaluations (default 10,000)")
+    p.add_argument("--eval-n", type=int, default=None, help="evaluation lesions (default 1000)")
     p.add_argument("--split", choices=list(splits.SPLITS), default=None,
                    help="development (seeds from 0, lesion seed 0), validation (from 100, "
                         "lesion seed 1) or test (seeds 1000-1009, lesion seed 2, each "
@@ -176,8 +177,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed-offset", type=int, default=None,
                    help="first training seed: seeds OFFSET .. OFFSET + SEEDS - 1 (default 0; "
                         "not with --split)")
-    p.add_argument("--budget", type=int, default=24_000,
-                   help="env steps per seed of the paper methods (paper: 2000 x 600 = 1.2M)")
+    p.add_argument("--budget", type=int, default=None,
+                   help="env steps per seed of the paper methods (default 24,000; paper: "
+                        "2000 x 600 = 1.2M)")
     p.add_argument("--budget-of", action="append", default=[], metavar="METHOD=STEPS",
                    help="env-step budget of one method (repeatable), e.g. fast=400000")
     p.add_argument("--seeds-of", action="append", default=[], metavar="METHOD=N",
@@ -346,8 +348,12 @@ def peer_settings(method: str, *, total_steps: int, eval_every: int, smoke: bool
     from lapjax.bench import peers, sb3_peer
 
     if method in SB3_VARIANTS:
-        return json.loads(json.dumps({"total_steps": total_steps, **sb3_peer.settings_of(
-            _sb3_hparams(method, smoke, overrides))}))
+        # the goal env's episode convention is part of the method: the files trained when
+        # it ended episodes at success (no such key) are never reused as current
+        return json.loads(json.dumps({"total_steps": total_steps,
+                                      "goal_env": sb3_peer.GOAL_ENV_CONVENTION,
+                                      **sb3_peer.settings_of(
+                                          _sb3_hparams(method, smoke, overrides))}))
     trainer, hp, task = peer_config(method, smoke=smoke, overrides=overrides)
     hp, hidden = peers._peer_hparams(trainer, hp, None, total_steps)
     brax_kw = {k: (list(v) if isinstance(v, tuple) else v) for k, v in hp.items()}
@@ -574,7 +580,7 @@ def _protocol(args, method: str, budget: int) -> dict:
              "smoke": bool(args.smoke)}
     if args.seed_offset:  # absent at 0, as in the files written before the flag existed
         proto["seed_offset"] = args.seed_offset
-    if args.split:  # absent without --split, as in the files written before the flag
+    if args.split == "test":  # the other splits are seeds and lesions, recorded above
         proto["split"] = args.split
     return proto
 
@@ -582,6 +588,7 @@ def _protocol(args, method: str, budget: int) -> dict:
 def _parse(args) -> tuple[list[str], dict, str | None]:
     """The methods, their budgets, and a note for stderr once everything is valid."""
     note = None
+    _resolve_split(args)
     if args.methods is None:  # every method; SB3's only where its extra is installed
         from lapjax.bench import sb3_peer
 
@@ -589,7 +596,6 @@ def _parse(args) -> tuple[list[str], dict, str | None]:
         args.methods = ",".join(m for m in DEFAULT_METHODS if m not in SB3_VARIANTS or have_sb3)
         if not have_sb3:
             note = f"{', '.join(SB3_VARIANTS)} left out: {sb3_peer.INSTALL_HINT}"
-    _resolve_split(args)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     bad = [m for m in methods if m not in ALL_METHODS]
     if bad or not methods:
@@ -652,32 +658,36 @@ def test_budget(method: str) -> tuple[int, int]:
     return splits.TEST_BUDGET["ppo" if on_policy else "off-policy"]
 
 
-#: the flags the test split fixes itself (its seeds, lesions, budgets and intervals)
+#: the flags the test split fixes itself (its seeds, lesions, budgets and intervals, the
+#: evaluation set's size, the methods' settings and their scale)
 _TEST_FIXED = ("seeds", "seed_offset", "lesion_seed", "budget", "budget_of", "seeds_of",
-               "eval_every", "eval_every_of")
+               "eval_every", "eval_every_of", "eval_n", "peer_set", "smoke")
+#: the defaults of the flags a split leaves to the command line
+_DEFAULTS = {"seeds": 5, "eval_every": 10_000, "budget": 24_000, "eval_n": 1000,
+             "seed_offset": 0, "lesion_seed": 0}
 
 
 def _resolve_split(args) -> None:
-    """``--split``: its seeds and lesion seed (and on the test split its seed count);
-    the flags it fixes are refused beside it.  Without it: seeds from 0, lesion seed 0."""
-    if args.split is None:
-        args.seed_offset = 0 if args.seed_offset is None else args.seed_offset
-        args.lesion_seed = 0 if args.lesion_seed is None else args.lesion_seed
-        return
-    fixed = ("seed_offset", "lesion_seed") if args.split != "test" else _TEST_FIXED
-    given = [k for k in fixed if getattr(args, k) not in (None, [], _DEFAULTS.get(k))]
-    if given:
-        flag = "--" + given[0].replace("_", "-")
-        raise InputError(f"{flag}: not allowed with --split {args.split}, which sets the "
-                         f"seeds, lesions{' and budgets' if args.split == 'test' else ''}")
-    args.seed_offset = splits.SPLITS[args.split]["seed_offset"]
-    args.lesion_seed = splits.SPLITS[args.split]["lesion_seed"]
-    if args.split == "test":
-        args.seeds = splits.TEST_SEEDS
-
-
-#: the defaults of the flags --split fixes (a flag left at its default was not given)
-_DEFAULTS = {"seeds": 5, "eval_every": 10_000, "budget": 24_000}
+    """``--split``: its seeds and lesion seed (and on the test split its seed count); the
+    flags it fixes are refused beside it, and the test split needs ``--methods``.
+    Without it (or where a split leaves a flag free): the defaults."""
+    if args.split is not None:
+        fixed = ("seed_offset", "lesion_seed") if args.split != "test" else _TEST_FIXED
+        given = [k for k in fixed if getattr(args, k) not in (None, [], False)]
+        if given:
+            flag = "--" + given[0].replace("_", "-")
+            raise InputError(f"{flag}: not allowed with --split {args.split}, which sets the "
+                             f"seeds, lesions{' and budgets' if args.split == 'test' else ''}")
+        if args.split == "test" and args.methods is None:
+            raise InputError("--methods: got none, allowed the methods to run once on the "
+                             "test split (--split test never runs every method by default)")
+        args.seed_offset = splits.SPLITS[args.split]["seed_offset"]
+        args.lesion_seed = splits.SPLITS[args.split]["lesion_seed"]
+        if args.split == "test":
+            args.seeds = splits.TEST_SEEDS
+    for k, v in _DEFAULTS.items():
+        if getattr(args, k) is None:
+            setattr(args, k, v)
 
 
 def _per_method(items: list[str], flag: str, what: str) -> dict[str, int]:
@@ -747,6 +757,10 @@ def run(args) -> int:
                 continue
             log(f"{m}: {path} is from another protocol or other settings; running it again")
         log(f"{m}: {seeds} seeds x {budget} env steps")
+        if args.split == "test":  # the look at the sealed split is recorded before it starts
+            splits.append(args.ledger, splits.ledger_row(
+                "started", m, wanted, budget=budget, eval_every=eval_every, smoke=args.smoke,
+                eval_n=args.eval_n, seeds=seeds))
         if m in PEER_METHODS:
             res = run_peer(m, seeds=seeds, eval_every=eval_every, eval_n=args.eval_n,
                            lesion_seed=args.lesion_seed, total_steps=budget, smoke=args.smoke,
@@ -758,10 +772,10 @@ def run(args) -> int:
                              seed_offset=args.seed_offset, log=log)
         res["protocol"] = proto
         res["settings_hash"] = splits.settings_hash(wanted)
-        if args.split == "test":  # every run on the sealed split is a line of the ledger
+        if args.split == "test":
             splits.append(args.ledger, splits.ledger_row(
-                m, wanted, budget=budget, eval_every=eval_every, smoke=args.smoke,
-                seeds=seeds))
+                "finished", m, wanted, budget=budget, eval_every=eval_every, smoke=args.smoke,
+                eval_n=args.eval_n, seeds=seeds))
             log(f"{m}: test-split run recorded in {args.ledger}")
         tmp = path.with_suffix(".tmp")
         tmp.write_text(jsonout.dumps(res))
@@ -778,7 +792,7 @@ def run(args) -> int:
     report = {"device": device_record(),
               # the invocation's flags; a method's own seeds, interval and budget are in
               # its row's "protocol"
-              "protocol": {**({"split": args.split} if args.split else {}),
+              "protocol": {**({"split": args.split} if args.split == "test" else {}),
                            "seeds": args.seeds, "seed_offset": args.seed_offset,
                            "eval_every": args.eval_every,
                            "eval_n": args.eval_n, "lesion_seed": args.lesion_seed,

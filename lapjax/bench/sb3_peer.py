@@ -36,6 +36,8 @@ SB3_DEFAULTS: dict = {
 }
 
 FEATURES = ("fine", "flat")
+#: how the goal env SB3 trains on ends an episode (recorded in the method's settings)
+GOAL_ENV_CONVENTION = "no termination on success; truncation at 600 steps"
 
 
 def fine_goal_features(obs, achieved, desired, reach: float, ops):

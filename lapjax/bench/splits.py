@@ -5,8 +5,10 @@
 * ``test``: seeds 1000-1009, lesion seed 2, sealed: only ``lapjax bench sample-efficiency
   --split test`` trains or evaluates there (:func:`check_sealed` refuses it elsewhere),
   at one budget per kind of method (:data:`TEST_BUDGET`), and every method it runs
-  appends a line to the committed ledger ``docs/results/test_ledger.csv``
-  (:func:`append`), so a table can show how often a setting met the test split.
+  appends a ``started`` line to the committed ledger ``docs/results/test_ledger.csv``
+  before its first step and a ``finished`` line after its last (:func:`append`), so an
+  interrupted look at the test split is recorded too and a table can show how often a
+  setting met the test split.
 """
 
 from __future__ import annotations
@@ -33,8 +35,8 @@ from lapjax.train.splits import (  # noqa: F401  (re-exported: the benchmark's v
 #: PPO needs far more env steps than the off-policy methods
 TEST_BUDGET = {"off-policy": (30_000, 5_000), "ppo": (1_000_000, 50_000)}
 LEDGER = Path("docs/results/test_ledger.csv")
-LEDGER_FIELDS = ["date", "method", "settings_hash", "commit", "machine", "seeds",
-                 "lesion_seed", "budget", "eval_every", "smoke"]
+LEDGER_FIELDS = ["date", "status", "method", "settings_hash", "commit", "machine", "seeds",
+                 "lesion_seed", "eval_n", "budget", "eval_every", "smoke"]
 
 
 def settings_hash(settings: dict) -> str:
@@ -90,13 +92,15 @@ def append(path: Path, row: dict) -> None:
         w.writerow(row)
 
 
-def ledger_row(method: str, settings: dict, *, budget: int, eval_every: int, smoke: bool,
-               seeds: int = TEST_SEEDS) -> dict:
-    """The ledger line of a method's test-split run, stamped now."""
+def ledger_row(status: str, method: str, settings: dict, *, budget: int, eval_every: int,
+               smoke: bool, eval_n: int, seeds: int = TEST_SEEDS) -> dict:
+    """A ledger line (``status`` "started" or "finished") of a method's test-split run,
+    stamped now."""
     return {"date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-            "method": method, "settings_hash": settings_hash(settings), "commit": commit(),
-            "machine": machine(), "seeds": seeds, "lesion_seed": TEST_LESION_SEED,
-            "budget": budget, "eval_every": eval_every, "smoke": int(bool(smoke))}
+            "status": status, "method": method, "settings_hash": settings_hash(settings),
+            "commit": commit(), "machine": machine(), "seeds": seeds,
+            "lesion_seed": TEST_LESION_SEED, "eval_n": eval_n, "budget": budget,
+            "eval_every": eval_every, "smoke": int(bool(smoke))}
 
 
 def read(path: Path) -> list[dict] | None:
@@ -110,8 +114,14 @@ def read(path: Path) -> list[dict] | None:
         return list(r)
 
 
-def times_run(lines: list[dict], h: str) -> int:
-    """How many full (not smoke) test-split runs the ledger holds of the settings of hash
-    ``h`` (under whatever method name)."""
-    return sum(1 for ln in lines if ln["settings_hash"] == h
-               and ln["smoke"] == "0")
+def times_run(lines: list[dict], h: str | None = None, method: str | None = None) -> int:
+    """How many full (not smoke) runs met the test split: those started with the settings
+    of hash ``h`` (under whatever name), or under the name ``method``."""
+    return sum(1 for ln in lines if ln["status"] == "started" and ln["smoke"] == "0"
+               and (h is None or ln["settings_hash"] == h)
+               and (method is None or ln["method"] == method))
+
+
+def finished(lines: list[dict], h: str) -> bool:
+    """Whether a run with the settings of hash ``h`` finished on the test split."""
+    return any(ln["status"] == "finished" and ln["settings_hash"] == h for ln in lines)

@@ -69,7 +69,7 @@ def resolve(args) -> tuple[dict, dict]:
     from lapjax.train.splits import check_sealed
 
     check_sealed(table.value(settings, "seed_offset"), table.value(settings, "seeds"),
-                 table.value(settings, "lesion_seed"), "--set seed_offset/lesion_seed")
+                 table.value(settings, "lesion_seed"), "--seeds/--set seed_offset/lesion_seed")
     return settings, {}
 
 

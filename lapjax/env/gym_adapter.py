@@ -362,6 +362,7 @@ class LaparoscopeGoalEnv(LaparoscopeGymEnv):
         if not self.terminate_on_success:
             terminated = False
             truncated = bool(info["t"] >= self.env.episode_length)
+            info["truncation"] = float(truncated)
         obs, _ = self._obs(self._state)
         info["prev_state"] = prev
         info["action"] = action.copy()

@@ -204,9 +204,10 @@ def summarize_reach(values: Sequence[float], seed: int = 0) -> dict:
 def rank_test_p(x: Sequence[float], y: Sequence[float], *, max_exact: int = 1_000_000,
                 n_resamples: int = 99_999, seed: int = 0) -> float:
     """Two-sided p of the Mann-Whitney (Wilcoxon rank-sum) test of X against Y by
-    ``scipy.stats.permutation_test`` on :func:`probability_of_improvement`: exact (every
-    split of the pooled seeds, ties and ``inf`` included) when there are at most
-    ``max_exact`` splits, else ``n_resamples`` seeded random ones.  With complete
+    ``scipy.stats.permutation_test``: the share of the splits of the pooled seeds whose
+    :func:`probability_of_improvement` is at least as far from 1/2 as the observed one,
+    exact (every split, ties and ``inf`` included) when there are at most ``max_exact``
+    splits, else ``n_resamples`` seeded random ones.  With complete
     separation of n and m seeds the exact p is ``2 / C(n + m, n)`` (10 vs 10: 1.1e-5;
     2 vs 2: 0.33).  Fewer than two seeds on a side: nan."""
     from scipy import stats as sps
@@ -216,8 +217,12 @@ def rank_test_p(x: Sequence[float], y: Sequence[float], *, max_exact: int = 1_00
     if a.size < 2 or b.size < 2:
         return math.nan
     splits = math.comb(a.size + b.size, a.size)
-    res = sps.permutation_test((a, b), _poi_along, permutation_type="independent",
-                               vectorized=True, alternative="two-sided",
+
+    def distance(u, v, axis=-1):  # |P - 1/2|: as far from no difference, either way
+        return np.abs(_poi_along(u, v, axis) - 0.5)
+
+    res = sps.permutation_test((a, b), distance, permutation_type="independent",
+                               vectorized=True, alternative="greater",
                                n_resamples=math.inf if splits <= max_exact else n_resamples,
                                rng=np.random.default_rng(seed))
     return float(min(res.pvalue, 1.0))
