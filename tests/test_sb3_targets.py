@@ -28,6 +28,17 @@ from jax import flatten_util  # noqa: E402
 from lapjax.bench import sb3_peer  # noqa: E402
 
 LENGTH = 120  # steps per episode: the IK controller needs fewer from this seed's reset
+
+
+@pytest.fixture(autouse=True)
+def _no_persistent_cache():
+    """This file's programs compile in-process beside torch: once, reading a cached
+    executable back there aborted the process (a C++ abort in deserialisation, not
+    reproduced alone), so they skip JAX's persistent cache."""
+    old = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)
+    yield
+    jax.config.update("jax_enable_compilation_cache", old)
 GAMMA = 0.98
 
 

@@ -125,7 +125,9 @@ def test_sigterm_past_its_grace_keeps_the_last_checkpoint(tmp_path, uninterrupte
     kept = re.search(r"did not finish within 0 s .*the last checkpoint \(env step (\d+) per run\)",
                      err)
     assert kept, err[-2000:]
-    assert int(kept.group(1)) % 160 == 0 and 320 <= int(kept.group(1)) < 160 * N_CHUNKS
+    # checkpoint 1 on disk: the save of checkpoint 0 (160 env steps) has returned; the
+    # process may not have recorded checkpoint 1's own save yet (it may be finishing)
+    assert int(kept.group(1)) % 160 == 0 and 160 <= int(kept.group(1)) < 160 * N_CHUNKS
     _resume_equals(settings, out, full, summary, _env())
 
 
