@@ -169,7 +169,9 @@ def test_rerun_reuses_finished_methods(smoke, tmp_path):
                                   ["--peer-set", "sb3-td3-her:algo=sac"],
                                   ["--seeds-of", "sac=0"], ["--seeds-of", "nope=3"],
                                   ["--eval-every-of", "fast=-1"], ["--seeds-of", "sac=²"],
-                                  ["--seeds-of", "sac=10", "--seed-offset", "4294967290"]])
+                                  ["--seeds-of", "sac=10", "--seed-offset", "4294967290"],
+                                  ["--split", "test"], ["--lesion-seed", "2"],
+                                  ["--split", "test", "--methods", "efficient", "--seeds", "3"]])
 def test_bad_flags_exit_2(argv, tmp_path):
     res = subprocess.run([sys.executable, "-m", "lapjax.cli", "bench", "sample-efficiency",
                           "--out", str(tmp_path), *argv], capture_output=True, text=True,
@@ -760,10 +762,10 @@ def test_the_test_split_is_sealed_and_every_run_is_a_ledger_line(tmp_path, monke
     for extra in ({"seeds": 5}, {"lesion_seed": 2}, {"budget_of": "efficient=100"},
                   {"eval_every": 1000}, {"seed_offset": 1000}, {"eval_n": 1000},
                   {"peer_set": "sac:learning_rate=1"}):
-        with pytest.raises(InputError, match="not allowed with --split test"):
+        with pytest.raises(InputError, match="allowed only without --split test"):
             se._parse(_plain_args(tmp_path, methods="efficient", split="test", ledger=ledger,
                                   **extra))
-    with pytest.raises(InputError, match="--smoke: not allowed with --split test"):
+    with pytest.raises(InputError, match="--smoke: got True, allowed only without --split test"):
         se._parse(_args(tmp_path, methods="efficient", split="test", ledger=ledger))
     with pytest.raises(InputError, match="--methods: got none"):
         se._parse(_plain_args(tmp_path, split="test", ledger=ledger))

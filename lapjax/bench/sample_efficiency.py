@@ -676,8 +676,10 @@ def _resolve_split(args) -> None:
         given = [k for k in fixed if getattr(args, k) not in (None, [], False)]
         if given:
             flag = "--" + given[0].replace("_", "-")
-            raise InputError(f"{flag}: not allowed with --split {args.split}, which sets the "
-                             f"seeds, lesions{' and budgets' if args.split == 'test' else ''}")
+            what = ("seeds, lesions, budgets and settings" if args.split == "test"
+                    else "seeds and lesions")
+            raise InputError(f"{flag}: got {getattr(args, given[0])}, allowed only without "
+                             f"--split {args.split} (the split sets its {what})")
         if args.split == "test" and args.methods is None:
             raise InputError("--methods: got none, allowed the methods to run once on the "
                              "test split (--split test never runs every method by default)")
