@@ -97,11 +97,19 @@ def test_the_score_is_the_mean_success_at_four_checkpoints_and_the_winner_its_be
     a = {0: [(0, 0.0), (4992, 0.2), (9984, 0.4), (14976, 0.6), (19968, 0.8)],
          1: [(0, 0.0), (4992, 0.0), (9984, 0.2), (14976, 0.2), (19968, 1.0)]}
     sc = tuning.score(a, 20_000)
-    assert sc["per_seed"] == pytest.approx([0.5, 0.35])
-    assert sc["score"] == pytest.approx(0.425) and sc["final"] == pytest.approx(0.9)
+    # linear between the evaluations: seed 0 at 5k is 0.2 + 8/4992 * 0.2, ...
+    want0 = [0.2 + 0.2 * 8 / 4992, 0.4 + 0.2 * 16 / 4992, 0.6 + 0.2 * 24 / 4992, 0.8]
+    want1 = [0.0 + 0.2 * 8 / 4992, 0.2, 0.2 + 0.8 * 24 / 4992, 1.0]
+    assert sc["per_seed"] == pytest.approx([sum(want0) / 4, sum(want1) / 4])
+    assert sc["final"] == pytest.approx(0.9)
+    # brax's evaluation steps (its epochs, not round numbers): read between them
+    brax = {0: [(0, 0.0), (7056, 0.7), (12064, 0.8), (17072, 0.9), (22080, 1.0)]}
+    got = tuning.score(brax, 20_000)["per_seed"][0]
+    assert got == pytest.approx((0.7 * 5000 / 7056 + 0.8 - 0.1 * 2064 / 5008
+                                 + 0.9 - 0.1 * 2072 / 5008 + 0.9 + 0.1 * 2928 / 5008) / 4)
     with pytest.raises(ValueError, match="within 5 %"):
-        tuning.score({0: [(0, 0.0), (20_000, 1.0)]}, 20_000)
-    b = {"score": 0.425, "final": 0.95}
+        tuning.score({0: [(0, 0.0), (10_000, 1.0)]}, 20_000)  # never evaluated near 20k
+    b = {"score": sc["score"], "final": 0.95}
     c = {"score": 0.3, "final": 1.0}
     assert tuning.winner([sc, b, c]) == 1, "a tie on the score: the higher final success"
     assert tuning.winner([sc, dict(sc), c]) == 0, "then the lower index"

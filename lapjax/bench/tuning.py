@@ -6,8 +6,8 @@ documented space (:data:`SPACES`: the discount and learning rate for all; update
 ratio, width, τ, n-step and relabelling where the method has them; envs and epochs for
 PPO), trained on the development split (seeds 0-1, lesion seed 0) at one budget per kind
 (:data:`BUDGET`) and scored by :func:`score`: the mean over seeds of the success at a
-quarter, half, three quarters and all of the budget (a discrete area under the success
-curve).  The winner is the best score (ties: the higher final success, then the lower
+quarter, half, three quarters and all of the budget, interpolated between evaluations (a
+discrete area under the success curve).  The winner is the best score (ties: the higher final success, then the lower
 index).  lapjax's agents run as ``lapjax sweep`` files (:func:`sweep_text`), the peers
 through :func:`lapjax.bench.sample_efficiency.run_peer`; ``benchmarks/tune.py`` plans,
 runs and scores, and writes the winners (:data:`WINNERS`) that the benchmark's ``-tuned``
@@ -145,18 +145,22 @@ def sweep_text(method: str, i: int, cfg: dict) -> str:
 
 def score(curves: dict[int, list[tuple[float, float]]], budget: int) -> dict:
     """The protocol's score of one configuration: per seed the mean success at
-    :data:`CHECKPOINTS` of the budget (each the evaluation nearest to it, within 5 %),
-    then the mean over seeds; ``final`` the mean success at the budget."""
+    :data:`CHECKPOINTS` of the budget, each read off the seed's success curve by linear
+    interpolation between the evaluations around it (brax evaluates at steps of its own,
+    not at round numbers; a checkpoint more than 5 % outside the evaluated range is an
+    error), then the mean over seeds; ``final`` the mean success at the budget."""
+    import numpy as np
+
     per_seed, finals = [], []
     for seed in sorted(curves):
-        pts = curves[seed]
+        pts = sorted(curves[seed])
+        xs, ys = np.array([p[0] for p in pts], float), np.array([p[1] for p in pts], float)
         vals = []
         for f in CHECKPOINTS:
             x = f * budget
-            near = min(pts, key=lambda p: abs(p[0] - x))
-            if abs(near[0] - x) > 0.05 * x:
+            if x < xs[0] - 0.05 * x or x > xs[-1] + 0.05 * x:
                 raise ValueError(f"seed {seed}: no evaluation within 5 % of {x:.0f} env steps")
-            vals.append(near[1])
+            vals.append(float(np.interp(x, xs, ys)))
         per_seed.append(sum(vals) / len(vals))
         finals.append(vals[-1])
     return {"score": sum(per_seed) / len(per_seed), "per_seed": per_seed,
