@@ -711,7 +711,6 @@ def run(args) -> int:
         args.eval_every, args.eval_n = min(args.eval_every, 1000), min(args.eval_n, 16)
         args.eval_every_of = {m: min(v, 1000) for m, v in args.eval_every_of.items()}
         args.budget = min(args.budget, 2000)
-        budgets = {m: min(v, 2000) for m, v in budgets.items()}
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -759,10 +758,14 @@ def run(args) -> int:
                 continue
             log(f"{m}: {path} is from another protocol or other settings; running it again")
         log(f"{m}: {seeds} seeds x {budget} env steps")
-        if args.split == "test":  # the look at the sealed split is recorded before it starts
-            splits.append(args.ledger, splits.ledger_row(
-                "started", m, wanted, budget=budget, eval_every=eval_every, smoke=args.smoke,
-                eval_n=args.eval_n, seeds=seeds))
+
+        def record(status: str) -> None:
+            if args.split == "test":  # every look at the sealed split is a ledger line
+                splits.append(args.ledger, splits.ledger_row(
+                    status, m, wanted, budget=budget, eval_every=eval_every,
+                    smoke=args.smoke, eval_n=args.eval_n, seeds=seeds))
+
+        record("started")  # before it starts: an interrupted run is recorded too
         if m in PEER_METHODS:
             res = run_peer(m, seeds=seeds, eval_every=eval_every, eval_n=args.eval_n,
                            lesion_seed=args.lesion_seed, total_steps=budget, smoke=args.smoke,
@@ -774,11 +777,7 @@ def run(args) -> int:
                              seed_offset=args.seed_offset, log=log)
         res["protocol"] = proto
         res["settings_hash"] = splits.settings_hash(wanted)
-        if args.split == "test":
-            splits.append(args.ledger, splits.ledger_row(
-                "finished", m, wanted, budget=budget, eval_every=eval_every, smoke=args.smoke,
-                eval_n=args.eval_n, seeds=seeds))
-            log(f"{m}: test-split run recorded in {args.ledger}")
+        record("finished")
         tmp = path.with_suffix(".tmp")
         tmp.write_text(jsonout.dumps(res))
         tmp.replace(path)
