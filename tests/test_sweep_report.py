@@ -427,3 +427,29 @@ def test_through_the_cli_json_is_all_of_stdout_and_bad_input_exits_2(tmp_path, c
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and err.startswith("lapjax sweep: error:")
         assert "Traceback" not in err
+
+
+def test_complete_separation_is_reported_as_counts_with_the_exact_p(res, tmp_path):
+    """Where every seed of one setting beats every seed of another, the pair carries the
+    counts and the exact two-sided rank test's p (scipy's exact Mann-Whitney test on the
+    same seeds, no ties here); elsewhere both are None; the table prints the counts, not
+    the degenerate [1.00, 1.00] interval, and improvement.csv carries them."""
+    by = {frozenset((p["a"], p["b"])): p for p in res["probability_of_improvement"]}
+    lab = {name: _named(res, name)["label"] for name in SETTINGS}
+    a_c = by[frozenset((lab["A"], lab["C"]))]["final_success"]
+    assert a_c["p"] == 1.0 and a_c["ci"] == [1.0, 1.0]
+    assert a_c["separation"] == "5 of 5 above all 4"
+    ref = sps.mannwhitneyu(SETTINGS["A"][2], SETTINGS["C"][2], method="exact").pvalue
+    assert a_c["separation_p"] == pytest.approx(ref, rel=1e-12) == 2 / 126
+    # steps: D reached on every seed, C on none -> complete; B has a censored seed -> a tie
+    d_c = by[frozenset((lab["D"], lab["C"]))]["steps_to_target"]
+    assert d_c["separation"] == "8 of 8 above all 4"
+    b_c = by[frozenset((lab["B"], lab["C"]))]["steps_to_target"]
+    assert 0.0 < b_c["p"] < 1.0 and b_c["separation"] is None and b_c["separation_p"] is None
+    text = sweep_report.format_table(res)
+    assert "5 of 5 above all 4 (exact p 0.016)" in text
+    path = sweep_report._write_poi(tmp_path / "improvement.csv", res["probability_of_improvement"])
+    with open(path) as fh:
+        rows = {frozenset((r["a"], r["b"])): r for r in csv.DictReader(fh)}
+    assert rows[frozenset((lab["A"], lab["C"]))]["final_success_separation"] == "5 of 5 above all 4"
+    assert rows[frozenset((lab["B"], lab["C"]))]["steps_to_target_separation"] == ""

@@ -313,9 +313,24 @@ def _improvements(settings: list[dict], n_resamples: int, level: float, seed: in
                 x = sign * np.asarray(a[key]["per_seed"], np.float64)
                 y = sign * np.asarray(b[key]["per_seed"], np.float64)
                 row[key] = {"p": stats.probability_of_improvement(x, y),
-                            "ci": list(stats.probability_of_improvement_ci(x, y, **ci))}
+                            "ci": list(stats.probability_of_improvement_ci(x, y, **ci)),
+                            **_separation(x, y)}
             out.append(row)
     return out
+
+
+def _separation(x: np.ndarray, y: np.ndarray) -> dict:
+    """``separation``: "k of n above all m" when every seed of one side beats every seed of
+    the other (the bootstrap interval is then [1, 1] or [0, 0] whatever the seed counts),
+    else None; ``separation_p``: the exact two-sided rank test's p of that outcome,
+    2 / C(n + m, n) (nan with fewer than two seeds on a side), else None."""
+    p = stats.probability_of_improvement(x, y)
+    if p not in (0.0, 1.0):
+        return {"separation": None, "separation_p": None}
+    hi, lo = (x, y) if p == 1.0 else (y, x)
+    exact = 2.0 / math.comb(x.size + y.size, x.size) if min(x.size, y.size) >= 2 else math.nan
+    return {"separation": f"{stats.above_all(hi, lo)} of {hi.size} above all {lo.size}",
+            "separation_p": exact}
 
 
 def _write_default(path: Path, runs: list[dict], final_success: dict) -> Path:
@@ -337,11 +352,13 @@ def _write_poi(path: Path, poi: list[dict]) -> Path:
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(["a", "b", "final_success_p", "final_success_ci_low", "final_success_ci_high",
-                    "steps_to_target_p", "steps_to_target_ci_low", "steps_to_target_ci_high"])
+                    "steps_to_target_p", "steps_to_target_ci_low", "steps_to_target_ci_high",
+                    "final_success_separation", "steps_to_target_separation"])
         for r in poi:
             fs, st = r["final_success"], r["steps_to_target"]
             w.writerow([r["a"], r["b"]] + [repr(float(v)) for v in
-                                          (fs["p"], *fs["ci"], st["p"], *st["ci"])])
+                                          (fs["p"], *fs["ci"], st["p"], *st["ci"])]
+                       + [fs.get("separation") or "", st.get("separation") or ""])
     return path
 
 
@@ -435,7 +452,11 @@ def _format_poi(res: dict, most: int = 8) -> list[str]:
         for key, name in (("final_success", "final success"), ("steps_to_target", "env steps")):
             p, (lo, hi) = r[key]["p"], r[key]["ci"]
             sep = "" if (math.isnan(lo) or lo <= 0.5 <= hi) else " *"
-            parts.append(f"{name} {p:.2f} [{lo:.2f}, {hi:.2f}]{sep}")
+            if r[key].get("separation"):  # complete: the interval [1, 1] / [0, 0] says nothing
+                parts.append(f"{name} {p:.2f}: {r[key]['separation']} "
+                             f"(exact p {r[key]['separation_p']:.2g}){sep}")
+            else:
+                parts.append(f"{name} {p:.2f} [{lo:.2f}, {hi:.2f}]{sep}")
         lines.append(f"  {r['a']}  vs  {r['b']}:  " + ";  ".join(parts))
     return lines
 
