@@ -2,13 +2,15 @@
 
     python benchmarks/tune.py plan                  # sweeps/tune/<agent>/cN.toml, the plan table
     python benchmarks/tune.py run td3 [--configs 0,1] [--out runs/tune]
-    python benchmarks/tune.py score [--out runs/tune] [--write]
+    python benchmarks/tune.py score [--out docs/results/tuning/curves] [--write]
 
 ``plan`` writes the sweep files of lapjax's agents and ``docs/results/tuning/plan.csv``
 (every method's configurations).  ``run`` trains a method's configurations on the
 development split (seeds 0-1, lesion seed 0): a lapjax agent's as ``lapjax sweep`` of its
 files, a peer's through ``lapjax.bench.sample_efficiency.run_peer``; a finished
-configuration is skipped, so a rerun resumes.  ``score`` scores every finished
+configuration is skipped, so a rerun resumes (on another machine too: each finished
+configuration's curves are also written to the committed record
+``docs/results/tuning/curves/<method>/cN/curves.json``).  ``score`` scores every finished
 configuration by the protocol's rule and prints the table; with ``--write`` it writes
 ``docs/results/tuning/scores.csv`` and, for each method whose every configuration has
 finished, its winner into ``lapjax/bench/tuned.json`` (the benchmark's ``-tuned`` methods).
@@ -28,6 +30,7 @@ from lapjax.bench import tuning
 ROOT = Path(__file__).parents[1]
 SWEEPS = ROOT / "sweeps" / "tune"
 RESULTS = ROOT / "docs" / "results" / "tuning"
+RECORD = RESULTS / "curves"  # <method>/cN/curves.json of every finished configuration
 
 
 def plan() -> None:
@@ -58,17 +61,20 @@ def _check_settings(path: Path, cfg: dict) -> dict:
     return res
 
 
-def run(method: str, configs: list[int], out: Path) -> None:
+def run(method: str, configs: list[int], out: Path, record: Path | None = None) -> None:
+    """Train ``method``'s configurations ``configs`` (run directories under ``out``), each
+    skipped where ``record`` already holds its curves."""
     from lapjax import jsonout
     from lapjax.bench import sample_efficiency as se
 
     budget, every = tuning.BUDGET[tuning.kind(method)]
     cfgs = tuning.draw(method)
+    record = RECORD if record is None else record
     for i in configs:
-        d = _config_dir(out, method, i)
-        if (d / "curves.json").exists():
-            _check_settings(d / "curves.json", cfgs[i])
-            print(f"{method} c{i}: finished earlier", file=sys.stderr)
+        d, rec = _config_dir(out, method, i), _config_dir(record, method, i) / "curves.json"
+        if rec.exists():
+            _check_settings(rec, cfgs[i])
+            print(f"{method} c{i}: finished earlier ({rec})", file=sys.stderr)
             continue
         d.mkdir(parents=True, exist_ok=True)
         if method in tuning.LAPJAX_AGENTS:
@@ -93,7 +99,10 @@ def run(method: str, configs: list[int], out: Path) -> None:
             res = {"method": method, "config": i, "settings": cfgs[i], "curves": curves,
                    "peer_settings": r["settings"], "wall_s": {
                        s: c[-1]["wall_s"] for s, c in r["curves"].items()}}
-        (d / "curves.json").write_text(jsonout.dumps(res, indent=1))
+        text = jsonout.dumps(res, indent=1) + "\n"
+        (d / "curves.json").write_text(text)
+        rec.parent.mkdir(parents=True, exist_ok=True)
+        rec.write_text(text)
         print(f"{method} c{i}: {tuning.score(curves, budget)['score']:.3f}", file=sys.stderr)
 
 
@@ -146,7 +155,7 @@ def main(argv=None) -> None:
     r.add_argument("--configs", default=None, help="comma-separated indices (default all)")
     r.add_argument("--out", type=Path, default=Path("runs/tune"))
     s = sub.add_parser("score")
-    s.add_argument("--out", type=Path, default=Path("runs/tune"))
+    s.add_argument("--out", type=Path, default=RECORD)
     s.add_argument("--write", action="store_true")
     a = p.parse_args(argv)
     if a.cmd == "plan":

@@ -162,3 +162,26 @@ def test_the_tune_script_scores_finished_configurations(tmp_path, monkeypatch):
         {"settings": tuning.draw("sac")[1], "curves": {}}))
     with pytest.raises(SystemExit, match="the protocol's configuration is now"):
         tune.score(out, write=False)
+
+
+def test_the_tune_script_resumes_from_the_committed_record(tmp_path, monkeypatch):
+    """`run` skips a configuration whose curves the record holds (no training starts) and
+    refuses a record of another draw."""
+    spec = importlib.util.spec_from_file_location("tune", ROOT / "benchmarks" / "tune.py")
+    tune = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tune)
+
+    def no_training(*a, **k):
+        raise AssertionError("a recorded configuration was trained again")
+
+    monkeypatch.setattr(tune.subprocess, "run", no_training)
+    record = tmp_path / "record"
+    (record / "td3" / "c2").mkdir(parents=True)
+    (record / "td3" / "c2" / "curves.json").write_text(json.dumps(
+        {"settings": tuning.draw("td3")[2], "curves": {"0": [[19968, 0.5]]}}))
+    tune.run("td3", [2], tmp_path / "runs", record=record)
+    assert not (tmp_path / "runs" / "td3" / "c2" / "sweep").exists()
+    (record / "td3" / "c2" / "curves.json").write_text(json.dumps(
+        {"settings": tuning.draw("td3")[3], "curves": {}}))
+    with pytest.raises(SystemExit, match="the protocol's configuration is now"):
+        tune.run("td3", [2], tmp_path / "runs", record=record)
