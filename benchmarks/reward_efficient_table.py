@@ -1,7 +1,8 @@
 """The reward study with the sample-efficient learner (issue 45): its table and pairwise P.
 
-Reads the two sweeps of ``sweeps/reward_efficient_her.toml`` and
-``sweeps/reward_efficient_dense.toml`` (their ``results.csv``) and the ``log`` + HER cell,
+Reads the sweeps of ``sweeps/reward_efficient_her.toml``, ``sweeps/reward_efficient_dense.toml``
+and ``sweeps/reward_efficient_potential_gamma.toml`` (their ``results.csv``; a cell is a
+reward x relabelling, and for ``potential`` its shaping discount) and the ``log`` + HER cell,
 which is the ``efficient`` preset's validation rows (``docs/results/heldout/curves.csv``,
 seeds 100-104: the same settings, seeds and lesions), and prints per reward x relabelling:
 the median success over seeds at 10k / 20k / 30k / 50k env steps (the evaluation nearest
@@ -10,7 +11,8 @@ seeds kept, and how many reached it), the median path ÷ IK at the end, then the
 probability of improvement in final success of every pair (lapjax.report.stats.compare)::
 
     python benchmarks/reward_efficient_table.py docs/results/reward_efficient/her \
-        docs/results/reward_efficient/dense [--heldout docs/results/heldout] [--json]
+        docs/results/reward_efficient/dense docs/results/reward_efficient/potential_gamma \
+        [--heldout docs/results/heldout] [--json]
 """
 
 from __future__ import annotations
@@ -26,12 +28,24 @@ SEEDS = range(100, 105)
 HER = {0.0: "none", 0.8: "HER 0.8"}
 
 
+def cell_key(r: dict) -> tuple:
+    """(reward, her_ratio, shaping discount): the discount for ``potential`` only (None
+    elsewhere, and where the results have no such column)."""
+    g = r.get("env.shaping_gamma") if r["reward"] == "potential" else None
+    return (r["reward"], float(r["her_ratio"]), None if g in (None, "") else float(g))
+
+
+def label(key: tuple) -> str:
+    return f"`{key[0]}`" + ("" if key[2] is None else f" γΦ {key[2]:g}")
+
+
 def load_sweep(d: Path) -> dict:
-    """{(reward, her_ratio): {seed: [(env_steps, success, ratio to IK)]}} of a sweep."""
+    """{(reward, her_ratio, shaping discount): {seed: [(env_steps, success, ratio to IK)]}}
+    of a sweep."""
     out: dict = {}
     with open(d / "results.csv") as fh:
         for r in csv.DictReader(fh):
-            key = (r["reward"], float(r["her_ratio"]))
+            key = cell_key(r)
             out.setdefault(key, {}).setdefault(int(r["seed"]), []).append(
                 (float(r["env_steps"]), float(r["success_rate"]),
                  float(r["median_ratio_to_min"] or "nan")))
@@ -47,7 +61,7 @@ def load_heldout(d: Path, method: str = "efficient") -> dict:
                 cur.setdefault(int(r["seed"]), []).append(
                     (float(r["env_steps"]), float(r["success_rate"]),
                      float(r["median_ratio_to_min"] or "nan")))
-    return {("log", 0.8): cur} if cur else {}
+    return {("log", 0.8, None): cur} if cur else {}
 
 
 def at(pts: list, x: float) -> float | None:
@@ -81,7 +95,7 @@ def summary(cells: dict) -> dict:
 def pairs(table: dict) -> list[dict]:
     from lapjax.report.stats import compare
 
-    keys = sorted(table, key=lambda k: (k[0], k[1]))
+    keys = sorted(table, key=lambda k: (k[0], k[1], k[2] or 0.0))
     out = []
     for i, a in enumerate(keys):
         for b in keys[i + 1:]:
@@ -106,13 +120,13 @@ def markdown(table: dict, prs: list[dict]) -> str:
                  for x in AT]
         t = r["to_95"]
         lo, hi = t["median_ci"]
-        lines.append(f"| `{k[0]}` | {HER[k[1]]} | {len(r['seeds'])} | " + " | ".join(cells)
+        lines.append(f"| {label(k)} | {HER[k[1]]} | {len(r['seeds'])} | " + " | ".join(cells)
                      + f" | {_k(t['median'])} [{_k(lo)}, {_k(hi)}] ({t['reached']}/{t['seeds']})"
                      f" | {r['ratio']:.2f} |")
     lines += ["", "| A vs B (final success) | P(A > B) [95 % CI] | exact rank-test p | separated |",
               "|---|---|---|---|"]
     for p in prs:
-        a, b = (f"`{p[k][0]}` {HER[p[k][1]]}" for k in ("a", "b"))
+        a, b = (f"{label(p[k])} {HER[p[k][1]]}" for k in ("a", "b"))
         if p["separation"]:
             cell = f"{p['p']:.2f}: {p['separation']} ({a if p['ahead'] == 'a' else b})"
         else:
@@ -137,7 +151,7 @@ def main(argv=None) -> None:
     if a.json:
         from lapjax import jsonout
 
-        print(jsonout.dumps({"cells": {f"{k[0]}|{k[1]}": v for k, v in table.items()},
+        print(jsonout.dumps({"cells": {"|".join(map(str, k)): v for k, v in table.items()},
                              "pairs": [{**q, "a": list(q["a"]), "b": list(q["b"])} for q in prs]},
                             indent=1))
     else:
