@@ -9,8 +9,8 @@
 development split (seeds 0-1, lesion seed 0): a lapjax agent's as ``lapjax sweep`` of its
 files, a peer's through ``lapjax.bench.sample_efficiency.run_peer``; a finished
 configuration is skipped, so a rerun resumes (on another machine too: each finished
-configuration's curves are also written to the committed record
-``docs/results/tuning/curves/<method>/cN/curves.json``).  ``score`` scores every finished
+configuration's curves go to the committed record
+``docs/results/tuning/curves/<method>/cN/curves.json``; ``out`` holds the run directories).  ``score`` scores every finished
 configuration by the protocol's rule and prints the table; with ``--write`` it writes
 ``docs/results/tuning/scores.csv`` and, for each method whose every configuration has
 finished, its winner into ``lapjax/bench/tuned.json`` (the benchmark's ``-tuned`` methods).
@@ -61,7 +61,7 @@ def _check_settings(path: Path, cfg: dict) -> dict:
     return res
 
 
-def run(method: str, configs: list[int], out: Path, record: Path | None = None) -> None:
+def run(method: str, configs: list[int], out: Path, record: Path = RECORD) -> None:
     """Train ``method``'s configurations ``configs`` (run directories under ``out``), each
     skipped where ``record`` already holds its curves."""
     from lapjax import jsonout
@@ -69,7 +69,6 @@ def run(method: str, configs: list[int], out: Path, record: Path | None = None) 
 
     budget, every = tuning.BUDGET[tuning.kind(method)]
     cfgs = tuning.draw(method)
-    record = RECORD if record is None else record
     for i in configs:
         d, rec = _config_dir(out, method, i), _config_dir(record, method, i) / "curves.json"
         if rec.exists():
@@ -99,10 +98,8 @@ def run(method: str, configs: list[int], out: Path, record: Path | None = None) 
             res = {"method": method, "config": i, "settings": cfgs[i], "curves": curves,
                    "peer_settings": r["settings"], "wall_s": {
                        s: c[-1]["wall_s"] for s, c in r["curves"].items()}}
-        text = jsonout.dumps(res, indent=1) + "\n"
-        (d / "curves.json").write_text(text)
         rec.parent.mkdir(parents=True, exist_ok=True)
-        rec.write_text(text)
+        rec.write_text(jsonout.dumps(res, indent=1) + "\n")
         print(f"{method} c{i}: {tuning.score(curves, budget)['score']:.3f}", file=sys.stderr)
 
 

@@ -235,6 +235,19 @@ def above_all(x: Sequence[float], y: Sequence[float]) -> int:
     return int(np.sum(a > b.max())) if b.size else int(a.size)
 
 
+def separation(x: Sequence[float], y: Sequence[float]) -> tuple[str | None, str | None]:
+    """``("k of n above all m", side)`` when every seed of one side beats every seed of the
+    other (``side`` "a" for X, "b" for Y), else ``(None, None)``."""
+    a = np.asarray(x, np.float64).ravel()
+    b = np.asarray(y, np.float64).ravel()
+    p = probability_of_improvement(a, b)
+    if p == 1.0:
+        return f"{above_all(a, b)} of {a.size} above all {b.size}", "a"
+    if p == 0.0:
+        return f"{above_all(b, a)} of {b.size} above all {a.size}", "b"
+    return None, None
+
+
 def compare(x: Sequence[float], y: Sequence[float], *, level: float = 0.95,
             seed: int = 0) -> dict:
     """X against Y, as the benchmark tables print it: the probability of improvement
@@ -249,11 +262,7 @@ def compare(x: Sequence[float], y: Sequence[float], *, level: float = 0.95,
     p = probability_of_improvement(a, b)
     lo, hi = probability_of_improvement_ci(a, b, level=level, seed=seed)
     rank_p = rank_test_p(a, b, seed=seed)
-    sep, ahead = None, None
-    if p == 1.0:
-        sep, ahead = f"{above_all(a, b)} of {a.size} above all {b.size}", "a"
-    elif p == 0.0:
-        sep, ahead = f"{above_all(b, a)} of {b.size} above all {a.size}", "b"
+    sep, ahead = separation(a, b)
     has_ci = math.isfinite(lo) and math.isfinite(hi)
     separated = bool(has_ci and not lo <= 0.5 <= hi and rank_p < 1.0 - level)
     return {"p": p, "ci": (lo, hi), "rank_p": rank_p, "separation": sep, "ahead": ahead,

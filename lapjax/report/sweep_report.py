@@ -320,17 +320,15 @@ def _improvements(settings: list[dict], n_resamples: int, level: float, seed: in
 
 
 def _separation(x: np.ndarray, y: np.ndarray) -> dict:
-    """``separation``: "k of n above all m" when every seed of one side beats every seed of
-    the other (the bootstrap interval is then [1, 1] or [0, 0] whatever the seed counts),
-    else None; ``separation_p``: the exact two-sided rank test's p of that outcome,
-    2 / C(n + m, n) (nan with fewer than two seeds on a side), else None."""
-    p = stats.probability_of_improvement(x, y)
-    if p not in (0.0, 1.0):
+    """``separation`` (:func:`lapjax.report.stats.separation`, else None) and
+    ``separation_p``: the exact two-sided rank test's p of a complete separation,
+    2 / C(n + m, n) (what :func:`lapjax.report.stats.rank_test_p` returns for it, in closed
+    form: the report has many pairs; nan with fewer than two seeds on a side), else None."""
+    sep, _ = stats.separation(x, y)
+    if sep is None:
         return {"separation": None, "separation_p": None}
-    hi, lo = (x, y) if p == 1.0 else (y, x)
     exact = 2.0 / math.comb(x.size + y.size, x.size) if min(x.size, y.size) >= 2 else math.nan
-    return {"separation": f"{stats.above_all(hi, lo)} of {hi.size} above all {lo.size}",
-            "separation_p": exact}
+    return {"separation": sep, "separation_p": exact}
 
 
 def _write_default(path: Path, runs: list[dict], final_success: dict) -> Path:
