@@ -172,12 +172,25 @@ def test_rerun_reuses_finished_methods(smoke, tmp_path):
                                   ["--seeds-of", "sac=10", "--seed-offset", "4294967290"],
                                   ["--split", "test"], ["--lesion-seed", "2"],
                                   ["--split", "test", "--methods", "efficient", "--seeds", "3"]])
-def test_bad_flags_exit_2(argv, tmp_path):
-    res = subprocess.run([sys.executable, "-m", "lapjax.cli", "bench", "sample-efficiency",
-                          "--out", str(tmp_path), *argv], capture_output=True, text=True,
-                         timeout=120)
-    assert res.returncode == 2
-    assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
+def test_bad_flags_exit_2(argv, tmp_path, capsys, monkeypatch):
+    """Each bad flag exits 2 with one line and starts nothing: in this process, through
+    the CLI's ``main`` (a fresh process per case cost ~5 s of imports each; the installed
+    entry point's own no-traceback check is tests/test_bad_inputs.py)."""
+    from lapjax.cli import main
+
+    def refuse(*a, **k):
+        raise AssertionError("the bad flag was accepted")
+
+    monkeypatch.setattr(se, "run_lapjax", refuse)
+    monkeypatch.setattr(se, "run_peer", refuse)
+    try:
+        code = main(["bench", "sample-efficiency", "--out", str(tmp_path), *argv])
+    except SystemExit as e:  # argparse's own errors exit 2 the same way
+        code = e.code
+    cap = capsys.readouterr()
+    assert code == 2, cap.err
+    assert "Traceback" not in cap.err and len(cap.err.strip().splitlines()) == 1, cap.err
+    assert cap.out == ""
 
 
 def test_summary_censors_unreached_seeds():

@@ -180,6 +180,26 @@ def test_rank_test_with_ties_counts_every_split(a, b):
     assert stats.rank_test_p(a, b) == pytest.approx(hits / total)
 
 
+def test_rank_test_is_scipys_permutation_test_with_ties_and_censoring():
+    """Random tied, censored samples: the counting programme gives the p of scipy's
+    exact permutation test of |P - 1/2| over every split."""
+    from lapjax.report.stats import _poi_along
+
+    def distance(u, v, axis=-1):
+        return np.abs(_poi_along(u, v, axis) - 0.5)
+
+    rng = np.random.default_rng(11)
+    for _ in range(12):
+        n, m = rng.integers(2, 9, 2)
+        a = rng.choice([10e3, 15e3, 20e3, math.inf], n)
+        b = rng.choice([15e3, 20e3, 25e3, math.inf], m)
+        res = sps.permutation_test((a, b), distance, permutation_type="independent",
+                                   vectorized=True, alternative="greater",
+                                   n_resamples=math.inf)
+        assert stats.rank_test_p(a, b) == pytest.approx(min(res.pvalue, 1.0), rel=1e-9)
+    assert math.isnan(stats.rank_test_p([1.0, math.nan], [0.0, 2.0]))
+
+
 def test_no_interval_is_never_separated():
     """One seed on a side: no bootstrap interval (nan) and no rank test; never separated,
     even when the one seed is above all the others."""

@@ -201,31 +201,39 @@ def summarize_reach(values: Sequence[float], seed: int = 0) -> dict:
 
 
 
-def rank_test_p(x: Sequence[float], y: Sequence[float], *, max_exact: int = 1_000_000,
-                n_resamples: int = 99_999, seed: int = 0) -> float:
-    """Two-sided p of the Mann-Whitney (Wilcoxon rank-sum) test of X against Y by
-    ``scipy.stats.permutation_test``: the share of the splits of the pooled seeds whose
-    :func:`probability_of_improvement` is at least as far from 1/2 as the observed one,
-    exact (every split, ties and ``inf`` included) when there are at most ``max_exact``
-    splits, else ``n_resamples`` seeded random ones.  With complete
-    separation of n and m seeds the exact p is ``2 / C(n + m, n)`` (10 vs 10: 1.1e-5;
-    2 vs 2: 0.33).  Fewer than two seeds on a side: nan."""
-    from scipy import stats as sps
+def rank_test_p(x: Sequence[float], y: Sequence[float]) -> float:
+    """Exact two-sided p of the Mann-Whitney (Wilcoxon rank-sum) test of X against Y,
+    ties and ``inf`` (censored seeds) included: the share of the C(n + m, n) splits of the
+    pooled seeds whose U is at least as far from nm/2 as the observed one.  With complete
+    separation of n and m seeds it is ``2 / C(n + m, n)`` (10 vs 10: 1.1e-5; 2 vs 2:
+    0.33).  Fewer than two seeds on a side, or a NaN: nan.
+
+    Computed by counting subsets of the pooled mid-ranks by their sum (a dynamic
+    programme, O((n + m) * n * rank sum)), not by enumerating splits: scipy's
+    ``mannwhitneyu(method="exact")`` ignores ties, and ``permutation_test`` over every
+    split took ~2.5 s for 10 vs 10 seeds on this project's CPU against ~1 ms here; the
+    tests check both against scipy and a direct count."""
+    from scipy.stats import rankdata
 
     a = np.asarray(x, np.float64).ravel()
     b = np.asarray(y, np.float64).ravel()
-    if a.size < 2 or b.size < 2:
+    n, m = a.size, b.size
+    if n < 2 or m < 2 or np.isnan(a).any() or np.isnan(b).any():
         return math.nan
-    splits = math.comb(a.size + b.size, a.size)
-
-    def distance(u, v, axis=-1):  # |P - 1/2|: as far from no difference, either way
-        return np.abs(_poi_along(u, v, axis) - 0.5)
-
-    res = sps.permutation_test((a, b), distance, permutation_type="independent",
-                               vectorized=True, alternative="greater",
-                               n_resamples=math.inf if splits <= max_exact else n_resamples,
-                               rng=np.random.default_rng(seed))
-    return float(min(res.pvalue, 1.0))
+    # doubled mid-ranks are integers; 2U = 2 R_a - n (n + 1), and |2U - nm| is the distance
+    r2 = np.rint(2.0 * rankdata(np.concatenate([a, b]))).astype(np.int64)
+    total = int(r2.sum())
+    # ways[k, s]: subsets of k of the pooled seeds whose doubled ranks sum to s (float64 is
+    # exact below 2**53 ways: C(n + m, n) for up to ~55 seeds in all)
+    ways = np.zeros((n + 1, total + 1))
+    ways[0, 0] = 1.0
+    for r in r2:
+        ways[1:, r:] += ways[:-1, : total + 1 - r].copy()
+    sums = np.arange(total + 1)
+    dist = np.abs(sums - n * (n + 1) - n * m)
+    observed = abs(int(r2[:n].sum()) - n * (n + 1) - n * m)
+    p = ways[n, dist >= observed].sum() / ways[n].sum()
+    return float(min(p, 1.0))
 
 
 def above_all(x: Sequence[float], y: Sequence[float]) -> int:
@@ -261,7 +269,7 @@ def compare(x: Sequence[float], y: Sequence[float], *, level: float = 0.95,
     b = np.asarray(y, np.float64).ravel()
     p = probability_of_improvement(a, b)
     lo, hi = probability_of_improvement_ci(a, b, level=level, seed=seed)
-    rank_p = rank_test_p(a, b, seed=seed)
+    rank_p = rank_test_p(a, b)
     sep, ahead = separation(a, b)
     has_ci = math.isfinite(lo) and math.isfinite(hi)
     separated = bool(has_ci and not lo <= 0.5 <= hi and rank_p < 1.0 - level)

@@ -321,14 +321,13 @@ def _improvements(settings: list[dict], n_resamples: int, level: float, seed: in
 
 def _separation(x: np.ndarray, y: np.ndarray) -> dict:
     """``separation`` (:func:`lapjax.report.stats.separation`, else None) and
-    ``separation_p``: the exact two-sided rank test's p of a complete separation,
-    2 / C(n + m, n) (what :func:`lapjax.report.stats.rank_test_p` returns for it, in closed
-    form: the report has many pairs; nan with fewer than two seeds on a side), else None."""
+    ``separation_p``: the exact two-sided rank test's p of a complete separation
+    (:func:`lapjax.report.stats.rank_test_p`, 2 / C(n + m, n); nan with fewer than two
+    seeds on a side), else None."""
     sep, _ = stats.separation(x, y)
     if sep is None:
         return {"separation": None, "separation_p": None}
-    exact = 2.0 / math.comb(x.size + y.size, x.size) if min(x.size, y.size) >= 2 else math.nan
-    return {"separation": sep, "separation_p": exact}
+    return {"separation": sep, "separation_p": stats.rank_test_p(x, y)}
 
 
 def _write_default(path: Path, runs: list[dict], final_success: dict) -> Path:
