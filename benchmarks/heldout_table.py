@@ -139,24 +139,16 @@ def improvements(curves: dict, at=AT, *, every_pair: bool = False) -> list[dict]
     return out
 
 
-def _p_cell(r: dict) -> str:
-    """P with its interval, or the separation count where the interval is [1, 1] / [0, 0]."""
-    if r["separation"]:
-        lead = r["a"] if r["ahead"] == "a" else r["b"]
-        return f"{r['p']:.2f}: {r['separation']} (`{lead}`)"
-    lo, hi = r["ci"]
-    if lo != lo or hi != hi:  # nan: fewer than two seeds on a side
-        return f"{r['p']:.2f} [no interval]"
-    return f"{r['p']:.2f} [{lo:.2f}, {hi:.2f}]"
-
-
 def improvement_table(rows: list[dict]) -> str:
+    from lapjax.report.stats import p_cell
+
     out = ["| env steps | P(A > B): A vs B | seeds | P [95 % CI] | exact rank-test p | "
            "separated |", "|---|---|---|---|---|---|"]
     for r in rows:
         rp = "–" if r["rank_p"] != r["rank_p"] else f"{r['rank_p']:.2g}"
+        cell = p_cell(r, (f"`{r['a']}`", f"`{r['b']}`"))
         out.append(f"| {_k(r['env_steps'])} | `{r['a']}` vs `{r['b']}` | {r['seeds'][0]} / "
-                   f"{r['seeds'][1]} | {_p_cell(r)} | {rp} | "
+                   f"{r['seeds'][1]} | {cell} | {rp} | "
                    f"{'yes' if r['separated'] else 'no'} |")
     return "\n".join(out)
 

@@ -110,6 +110,8 @@ def _k(x) -> str:
 
 
 def markdown(table: dict, prs: list[dict]) -> str:
+    from lapjax.report.stats import p_cell
+
     lines = ["| reward | relabelling | seeds | " + " | ".join(f"success at {_k(x)}" for x in AT)
              + " | env steps to 95 %: median [95 % CI] (reached) | path ÷ IK |",
              "|---|---|---|" + "---|" * len(AT) + "---|---|"]
@@ -127,10 +129,7 @@ def markdown(table: dict, prs: list[dict]) -> str:
               "|---|---|---|---|"]
     for p in prs:
         a, b = (f"{label(p[k])} {HER[p[k][1]]}" for k in ("a", "b"))
-        if p["separation"]:
-            cell = f"{p['p']:.2f}: {p['separation']} ({a if p['ahead'] == 'a' else b})"
-        else:
-            cell = f"{p['p']:.2f} [{p['ci'][0]:.2f}, {p['ci'][1]:.2f}]"
+        cell = p_cell(p, (a, b))
         rp = "–" if p["rank_p"] != p["rank_p"] else f"{p['rank_p']:.2g}"
         lines.append(f"| {a} vs {b} | {cell} | {rp} | {'yes' if p['separated'] else 'no'} |")
     return "\n".join(lines)

@@ -206,3 +206,15 @@ def test_no_interval_is_never_separated():
     c = stats.compare([0.99], [0.1, 0.2, 0.3])
     assert math.isnan(c["ci"][0]) and math.isnan(c["rank_p"]) and c["separated"] is False
     assert c["separation"] == "1 of 1 above all 3"
+
+
+def test_p_cell_prints_counts_for_a_separation_and_never_a_nan_interval():
+    sep = stats.compare([5.0, 6.0, 7.0], [1.0, 2.0])
+    assert stats.p_cell(sep) == "1.00: 3 of 3 above all 2"
+    assert stats.p_cell(stats.compare([1.0, 2.0], [5.0, 6.0, 7.0]), ("A", "B")) == \
+        "0.00: 3 of 3 above all 2 (B)"
+    mixed = stats.compare([1.0, 3.0, 5.0], [2.0, 4.0])
+    lo, hi = mixed["ci"]
+    assert stats.p_cell(mixed) == f"{mixed['p']:.2f} [{lo:.2f}, {hi:.2f}]" and lo < 0.5 < hi
+    assert stats.p_cell({"p": 0.5, "ci": (math.nan, math.nan), "separation": None}) == \
+        "0.50 [no interval]"

@@ -256,6 +256,21 @@ def separation(x: Sequence[float], y: Sequence[float]) -> tuple[str | None, str 
     return None, None
 
 
+def p_cell(c: dict, names: tuple[str, str] | None = None) -> str:
+    """A comparison (:func:`compare`'s dict, or any with ``p``, ``ci``, ``separation``) as
+    a table cell: ``"P [lo, hi]"``; a complete separation as ``"P: k of n above all m"``
+    (its interval is [1, 1] or [0, 0] whatever the seed counts), followed by the leading
+    side's name from ``names`` (A's, B's) when given; ``"P [no interval]"`` with fewer
+    than two seeds on a side."""
+    if c.get("separation"):
+        lead = "" if names is None else f" ({names[0] if c.get('ahead', 'a') == 'a' else names[1]})"
+        return f"{c['p']:.2f}: {c['separation']}{lead}"
+    lo, hi = c["ci"]
+    if lo != lo or hi != hi:
+        return f"{c['p']:.2f} [no interval]"
+    return f"{c['p']:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
 def compare(x: Sequence[float], y: Sequence[float], *, level: float = 0.95,
             seed: int = 0) -> dict:
     """X against Y, as the benchmark tables print it: the probability of improvement
