@@ -137,10 +137,34 @@ def score(out: Path, write: bool) -> None:
                                lineterminator="\n")
             w.writeheader()
             w.writerows(rows)
+        (RESULTS / "scores.md").write_text(markdown(rows, winners))
         old = json.loads(tuning.WINNERS.read_text()) if tuning.WINNERS.exists() else {}
         tuning.WINNERS.write_text(json.dumps({**old, **winners}, indent=1, sort_keys=True)
                                   + "\n")
-        print(f"-> {RESULTS / 'scores.csv'}, {tuning.WINNERS}")
+        print(f"-> {RESULTS / 'scores.csv'}, {RESULTS / 'scores.md'}, {tuning.WINNERS}")
+
+
+def markdown(rows: list[dict], winners: dict) -> str:
+    """scores.md: a table per method of its finished configurations (settings, the score
+    per seed and their mean, the final success), the winner in bold; the rows of
+    scores.csv."""
+    out = ["# Tuning scores (written by `python benchmarks/tune.py score --write`)", "",
+           "Score: per seed the mean success at 25 / 50 / 75 / 100 % of the budget; the mean "
+           "over seeds 0-1 (development, lesion seed 0). Final: the last evaluation, mean "
+           "over seeds. **Bold**: the method's winner (only once all its configurations "
+           "have finished)."]
+    for m in dict.fromkeys(r["method"] for r in rows):
+        mine = [r for r in rows if r["method"] == m]
+        keys = [k for k in mine[0] if k not in ("method", "config", "score", "final", "per_seed")]
+        out += ["", f"## `{m}` ({len(mine)} of {tuning.N_CONFIGS} finished)", "",
+                "| config | " + " | ".join(keys) + " | score per seed | score | final |",
+                "|---" * (len(keys) + 4) + "|"]
+        for r in mine:
+            win = m in winners and winners[m]["index"] == r["config"]
+            b = "**" if win else ""
+            out.append(f"| {b}c{r['config']}{b} | " + " | ".join(f"{r[k]:g}" for k in keys)
+                       + f" | {r['per_seed']} | {b}{r['score']:.3f}{b} | {r['final']:.3f} |")
+    return "\n".join(out) + "\n"
 
 
 def main(argv=None) -> None:

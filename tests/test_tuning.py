@@ -157,6 +157,10 @@ def test_the_tune_script_scores_finished_configurations(tmp_path, monkeypatch):
     assert won["td3"]["config"] == tuning.draw("td3")[5]
     rows = (tmp_path / "results" / "scores.csv").read_text().splitlines()
     assert len(rows) == 1 + 8 + 1
+    md = (tmp_path / "results" / "scores.md").read_text()
+    assert "## `td3` (8 of 8 finished)" in md and "## `sac` (1 of 8 finished)" in md
+    bold = [line for line in md.splitlines() if line.startswith("| **")]
+    assert len(bold) == 1 and bold[0].startswith("| **c5** |") and "**0.990**" in bold[0]
     # a result of another draw (the space or the seed changed since) is refused
     (out / "sac" / "c0" / "curves.json").write_text(json.dumps(
         {"settings": tuning.draw("sac")[1], "curves": {}}))
