@@ -105,9 +105,26 @@ def enable_compilation_cache(path: Path | None = None) -> Path | None:
         import filelock  # noqa: F401  processes on one cache never read a half-written entry
 
         jax.config.update("jax_compilation_cache_max_size", 8 << 30)
+        _give_orphans_an_access_time(path)
     except ImportError:
         pass
     return path
+
+
+def _give_orphans_an_access_time(path: Path) -> None:
+    """Write the missing ``KEY-atime`` of every ``KEY-cache`` entry in ``path`` (time 0:
+    the first to evict).  With a size limit, jax 0.9.2's cache reads every entry's atime
+    before each write, and one entry without it (written with no size limit, or by a
+    process killed between its two files) makes every later write fail, so the cache stops
+    growing (jax-ml/jax#39880, fixed in 0.10, which brax's trainers cannot use yet)."""
+    suffix = "-cache"
+    try:
+        for entry in path.glob(f"*{suffix}"):
+            atime = entry.with_name(entry.name[: -len(suffix)] + "-atime")
+            if not atime.exists():
+                atime.write_bytes((0).to_bytes(8, "little"))
+    except OSError:  # a read-only or vanishing cache: JAX reports what it cannot write
+        pass
 
 
 # A compilation-cache hit makes XLA's C++ runtime log one warning line per run ("Assume

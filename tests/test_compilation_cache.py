@@ -49,3 +49,19 @@ def test_a_second_run_reads_the_cache_and_gives_the_same_result(tmp_path):
     assert off.returncode == 0, off.stderr
     assert json.loads(off.stdout) == json.loads(first.stdout)
     assert not Path("0").exists()
+
+
+def test_an_entry_without_its_access_time_does_not_stop_the_cache_growing(tmp_path):
+    """A ``KEY-cache`` file without its ``KEY-atime`` (an old entry, or one of a killed
+    process) made jax 0.9.2 refuse every later write when the cache has a size limit;
+    the CLI gives it an access time first, so the run writes its programs."""
+    cache = tmp_path / "xla"
+    cache.mkdir()
+    (cache / "jit_old-0123-cache").write_bytes(b"an entry of an earlier run")
+    run = _plan(cache)
+    assert run.returncode == 0, run.stderr
+    assert "Error writing persistent compilation cache" not in run.stderr
+    written = {p.name for p in cache.glob("*-cache")} - {"jit_old-0123-cache"}
+    assert written, "the run wrote its compiled programs"
+    assert (cache / "jit_old-0123-atime").exists()
+    assert all((cache / (n[: -len("-cache")] + "-atime")).exists() for n in written)
