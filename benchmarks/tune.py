@@ -10,9 +10,10 @@ development split (seeds 0-1, lesion seed 0): a lapjax agent's as ``lapjax sweep
 files, a peer's through ``lapjax.bench.sample_efficiency.run_peer``; a finished
 configuration is skipped, so a rerun resumes (on another machine too: each finished
 configuration's curves go to the committed record
-``docs/results/tuning/curves/<method>/cN/curves.json``; ``out`` holds the run directories).  ``score`` scores every finished
-configuration by the protocol's rule and prints the table; with ``--write`` it writes
-``docs/results/tuning/scores.csv`` and, for each method whose every configuration has
+``docs/results/tuning/curves/<method>/cN/curves.json``; ``out`` holds the run
+directories).  ``score`` scores every finished configuration by the protocol's rule and
+prints the table; with ``--write`` it writes ``docs/results/tuning/scores.csv`` and
+``scores.md`` and, for each method whose every configuration has
 finished, its winner into ``lapjax/bench/tuned.json`` (the benchmark's ``-tuned`` methods).
 """
 
