@@ -101,13 +101,10 @@ def enable_compilation_cache(path: Path | None = None) -> Path | None:
     # every program of a run takes a second or more to compile on a CPU; cache them all
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-    try:  # a size limit makes JAX lock the cache's reads and writes (filelock): several
-        import filelock  # noqa: F401  processes on one cache never read a half-written entry
-
-        jax.config.update("jax_compilation_cache_max_size", 8 << 30)
-        _give_orphans_an_access_time(path)
-    except ImportError:
-        pass
+    # a size limit makes JAX lock the cache's reads and writes (filelock, a dependency):
+    # several processes on one cache never read a half-written entry
+    jax.config.update("jax_compilation_cache_max_size", 8 << 30)
+    _give_orphans_an_access_time(path)
     return path
 
 

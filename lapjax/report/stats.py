@@ -212,7 +212,7 @@ def rank_test_p(x: Sequence[float], y: Sequence[float]) -> float:
     programme, O((n + m) * n * rank sum)), not by enumerating splits: scipy's
     ``mannwhitneyu(method="exact")`` ignores ties, and ``permutation_test`` over every
     split took 3.8 s for 10 vs 10 seeds on this project's 2-core CPU (under load) against
-    3 ms here; the tests check this against both of scipy's and a direct count."""
+    3 ms here; the tests check it against scipy's two exact tests and a direct count."""
     from scipy.stats import rankdata
 
     a = np.asarray(x, np.float64).ravel()
