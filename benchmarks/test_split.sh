@@ -5,10 +5,10 @@
 # docs/results/test_ledger.csv (commit that file with the results). Needs the winners in
 # lapjax/bench/tuned.json (python benchmarks/tune.py score --write) and the peers extra.
 #
-#   bash benchmarks/test_split.sh [OUT]        (default runs/test)
-#   python benchmarks/heldout_table.py OUT --png docs/img/test_methods.png
+#   bash benchmarks/test_split.sh [OUT]        (default docs/results/test, committed)
+#   python benchmarks/heldout_table.py docs/results/test --png docs/img/test_methods.png
 set -euo pipefail
-OUT=${1:-runs/test}
+OUT=${1:-docs/results/test}
 exec lapjax bench sample-efficiency --split test \
     --methods td3-tuned,sac-tuned,crossq-tuned,brax-sac-tuned,brax-ppo-tuned,sb3-td3-her-tuned \
     --no-plot --out "$OUT"

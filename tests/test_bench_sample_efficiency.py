@@ -796,6 +796,49 @@ def test_the_test_split_is_sealed_and_every_run_is_a_ledger_line(tmp_path, monke
     assert "split" not in se._protocol(a, "efficient", 1000), "the validation seeds' files"
 
 
+def test_an_interrupted_peer_run_goes_on_from_its_next_seed(tmp_path, monkeypatch):
+    """A peer's test-split run stopped after 3 seeds: the rerun trains seeds 1003-1009
+    only, under a "resumed" ledger line (the split met once), its result keeps the first
+    run's seeds as they were, and the per-seed files go once the method's file is
+    written.  Other settings do not reuse them."""
+    from lapjax.bench import peers, splits
+
+    seen = []
+
+    def train(m, *, seed, **kw):
+        if seed == 1003 and not any(s == 1003 for s in seen):
+            seen.append(seed)
+            raise KeyboardInterrupt  # the machine stops during seed 1003
+        seen.append(seed)
+        return {"curve": [{**POINT, "success_rate": (seed - 1000) / 10, "elapsed_s": 1.0,
+                           "median_steps_to_target": math.nan}],
+                "compile_s": 0.0, "hparams": {}, "wall_s": 1.0, "params_count_total": 1}
+
+    monkeypatch.setattr(peers, "train_peer", train)
+    ledger, out = tmp_path / "ledger.csv", tmp_path / "out"
+    with pytest.raises(KeyboardInterrupt):
+        se.run(_plain_args(out, methods="ppo-256", split="test", ledger=ledger))
+    assert sorted(p.name for p in (out / "ppo-256.seeds").iterdir()) == [
+        "1000.json", "1001.json", "1002.json"]
+    assert se.run(_plain_args(out, methods="ppo-256", split="test", ledger=ledger)) == 0
+    assert seen == [1000, 1001, 1002, 1003, *range(1003, 1010)]
+    lines = splits.read(ledger)
+    assert [ln["status"] for ln in lines] == ["started", "resumed", "finished"]
+    assert splits.times_run(lines, lines[0]["settings_hash"]) == 1
+    assert not (out / "ppo-256.seeds").exists()
+    res = json.loads((out / "ppo-256.json").read_text())
+    assert sorted(res["curves"]) == [str(sd) for sd in range(1000, 1010)]
+    assert [res["curves"][str(sd)][0]["success_rate"] for sd in range(1000, 1010)] == [
+        (sd - 1000) / 10 for sd in range(1000, 1010)]
+    # a stored seed of other settings is not reused
+    key = {"protocol": {"seeds": 10}, "settings": {"a": 1}}
+    d = tmp_path / "seeds"
+    d.mkdir()
+    (d / "5.json").write_text(json.dumps({"key": key, "result": {"curve": []}}))
+    assert se.seeds_done(d, [4, 5], key) == [5]
+    assert se.seeds_done(d, [4, 5], {**key, "settings": {"a": 2}}) == []
+
+
 def test_the_test_split_script_runs_every_tuned_winner_and_nothing_else(tmp_path):
     """benchmarks/test_split.sh: --split test with every method's tuned winner
     (lapjax.bench.tuning.TUNED_NAMES) and no flag that the split fixes itself."""

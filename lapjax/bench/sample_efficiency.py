@@ -21,6 +21,7 @@ import argparse
 import csv
 import json
 import math
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -372,16 +373,26 @@ def peer_settings(method: str, *, total_steps: int, eval_every: int, smoke: bool
 
 def run_peer(method: str, *, seeds: int, eval_every: int, eval_n: int, lesion_seed: int,
              total_steps: int, smoke: bool, seed_offset: int = 0, log=None,
-             overrides: dict | None = None) -> dict:
+             overrides: dict | None = None, seed_dir: Path | None = None,
+             key: dict | None = None) -> dict:
     """brax's trainer, one seed after another (:func:`lapjax.bench.peers.train_peer`),
-    seeds ``seed_offset .. seed_offset + seeds - 1``."""
+    seeds ``seed_offset .. seed_offset + seeds - 1``.
+
+    With ``seed_dir``, each finished seed's result is written there (``SEED.json``, with
+    ``key``: the method's protocol and settings) and a seed found there with the same
+    ``key`` is reused instead of trained again, so an interrupted run goes on from its
+    last finished seed."""
     from lapjax.bench import peers, sb3_peer
 
     curves, params, compile_s = {}, None, []
     if method not in SB3_VARIANTS:
         trainer, hp, task = peer_config(method, smoke=smoke, overrides=overrides)
     for seed in range(seed_offset, seed_offset + seeds):
-        if method in SB3_VARIANTS:
+        res = _finished_seed(seed_dir, seed, key)
+        if res is not None:
+            if log:
+                log(f"{method} seed {seed}: finished earlier, reusing {seed_dir / f'{seed}.json'}")
+        elif method in SB3_VARIANTS:
             res = sb3_peer.train_sb3(seed=seed, total_steps=total_steps, eval_every=eval_every,
                                      lesion_seed=lesion_seed, eval_n=eval_n,
                                      hparams=_sb3_hparams(method, smoke, overrides),
@@ -390,6 +401,11 @@ def run_peer(method: str, *, seeds: int, eval_every: int, eval_n: int, lesion_se
             res = peers.train_peer(trainer, seed=seed, total_steps=total_steps,
                                    eval_every=eval_every, lesion_seed=lesion_seed,
                                    eval_n=eval_n, hparams=hp, **task)
+        if seed_dir is not None:
+            seed_dir.mkdir(parents=True, exist_ok=True)
+            tmp = seed_dir / f"{seed}.tmp"
+            tmp.write_text(jsonout.dumps({"key": key, "result": res}))
+            tmp.replace(seed_dir / f"{seed}.json")
         # time of an evaluation point = seconds since the call started minus all of the
         # call's compilation (brax compiles during its first epoch, before any point
         # past step 0) and the evaluations so far, so it is training time as the lapjax
@@ -409,6 +425,25 @@ def run_peer(method: str, *, seeds: int, eval_every: int, eval_n: int, lesion_se
             "params": params, "compile_s": sum(compile_s) / max(len(compile_s), 1),
             "curves": curves, "episodes": [],
             "wall_note": "brax runs seeds one after another: wall_s is per seed"}
+
+
+def _finished_seed(seed_dir: Path | None, seed: int, key: dict | None) -> dict | None:
+    """The stored result of ``seed`` in ``seed_dir`` if it was trained with ``key``."""
+    path = None if seed_dir is None else seed_dir / f"{seed}.json"
+    if path is None or not path.exists():
+        return None
+    stored = json.loads(path.read_text())
+    if stored.get("key") != json.loads(jsonout.dumps(key)):
+        return None
+    res = stored["result"]
+    # strict JSON stored an undefined statistic (NaN) as null
+    res["curve"] = [{f: math.nan if x is None else x for f, x in pt.items()} for pt in res["curve"]]
+    return res
+
+
+def seeds_done(seed_dir: Path, seeds, key: dict) -> list[int]:
+    """The seeds of ``seeds`` whose results ``seed_dir`` holds for ``key``."""
+    return [sd for sd in seeds if _finished_seed(seed_dir, sd, key) is not None]
 
 
 # --------------------------------------------------------------------------- statistics
@@ -765,12 +800,22 @@ def run(args) -> int:
                     status, m, wanted, budget=budget, eval_every=eval_every,
                     smoke=args.smoke, eval_n=args.eval_n, seeds=seeds))
 
-        record("started")  # before it starts: an interrupted run is recorded too
+        # a peer trains one seed after another and keeps each finished one here, so an
+        # interrupted run goes on from its last finished seed: a "resumed" line (each
+        # seed still meets the test split once)
+        seed_dir = path.with_suffix(".seeds")
+        key = {"protocol": proto, "settings": wanted}
+        done = (seeds_done(seed_dir, range(args.seed_offset, args.seed_offset + seeds), key)
+                if m in PEER_METHODS else [])
+        if done:
+            log(f"{m}: {len(done)} of {seeds} seeds finished earlier ({seed_dir}); going on")
+        # before it starts: an interrupted run is recorded too
+        record("resumed" if done else "started")
         if m in PEER_METHODS:
             res = run_peer(m, seeds=seeds, eval_every=eval_every, eval_n=args.eval_n,
                            lesion_seed=args.lesion_seed, total_steps=budget, smoke=args.smoke,
                            seed_offset=args.seed_offset, log=log,
-                           overrides=args.peer_overrides.get(m))
+                           overrides=args.peer_overrides.get(m), seed_dir=seed_dir, key=key)
         else:
             res = run_lapjax(m, s, seeds=seeds, eval_every=eval_every,
                              eval_n=args.eval_n, lesion_seed=args.lesion_seed,
@@ -781,6 +826,7 @@ def run(args) -> int:
         tmp = path.with_suffix(".tmp")
         tmp.write_text(jsonout.dumps(res))
         tmp.replace(path)
+        shutil.rmtree(seed_dir, ignore_errors=True)  # its seeds are in the method's file now
         results.append(res)
 
     # each row says its own protocol: with --seeds-of / --eval-every-of / --budget-of the

@@ -8,7 +8,8 @@
   appends a ``started`` line to the committed ledger ``docs/results/test_ledger.csv``
   before its first step and a ``finished`` line after its last (:func:`append`), so an
   interrupted look at the test split is recorded too and a table can show how often a
-  setting met the test split.
+  setting met the test split.  A peer run interrupted after some of its seeds goes on
+  from the next seed under a ``resumed`` line: no seed meets the test split twice.
 """
 
 from __future__ import annotations
@@ -94,7 +95,7 @@ def append(path: Path, row: dict) -> None:
 
 def ledger_row(status: str, method: str, settings: dict, *, budget: int, eval_every: int,
                smoke: bool, eval_n: int, seeds: int = TEST_SEEDS) -> dict:
-    """A ledger line (``status`` "started" or "finished") of a method's test-split run,
+    """A ledger line (``status`` "started", "resumed" or "finished") of a method's test-split run,
     stamped now."""
     return {"date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
             "status": status, "method": method, "settings_hash": settings_hash(settings),
@@ -116,7 +117,8 @@ def read(path: Path) -> list[dict] | None:
 
 def times_run(lines: list[dict], h: str | None = None, method: str | None = None) -> int:
     """How many full (not smoke) runs met the test split: those started with the settings
-    of hash ``h`` (under whatever name), or under the name ``method``."""
+    of hash ``h`` (under whatever name), or under the name ``method`` (a ``resumed`` line
+    goes on with a started run's remaining seeds: not another run)."""
     return sum(1 for ln in lines if ln["status"] == "started" and ln["smoke"] == "0"
                and (h is None or ln["settings_hash"] == h)
                and (method is None or ln["method"] == method))
