@@ -839,6 +839,19 @@ def test_an_interrupted_peer_run_goes_on_from_its_next_seed(tmp_path, monkeypatc
     assert se.seeds_done(d, [4, 5], {**key, "settings": {"a": 2}}) == []
 
 
+def test_seeds_trained_two_at_a_time_each_reach_their_own_seed():
+    """train_seeds with 2 workers: every seed once, in spawned processes (the builtin
+    ``dict`` stands for the trainer: it returns the keywords it was called with), each
+    result handed back under its own seed; with 1 worker in this process, in order."""
+    got: dict = {}
+    se.train_seeds(dict, [3, 4, 5], lambda sd, r: got.setdefault(sd, r), workers=2, a=1)
+    assert got == {sd: {"seed": sd, "a": 1} for sd in (3, 4, 5)}
+    order: list = []
+    se.train_seeds(lambda *, seed, a: (seed, os.getpid()), [7, 8],
+                   lambda sd, r: order.append((sd, r)), workers=1, a=1)
+    assert order == [(7, (7, os.getpid())), (8, (8, os.getpid()))]
+
+
 def test_the_test_split_script_runs_every_tuned_winner_and_nothing_else(tmp_path):
     """benchmarks/test_split.sh: --split test with every method's tuned winner
     (lapjax.bench.tuning.TUNED_NAMES) and no flag that the split fixes itself."""

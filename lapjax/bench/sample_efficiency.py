@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import json
 import math
+import os
 import shutil
 import sys
 import time
@@ -193,6 +195,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="a brax peer's keyword (e.g. sac-utd-1:learning_rate=1e-3) or its "
                         "task (reward=log, action_cost=0.05), repeatable; recorded in the "
                         "method's settings, so a result with other values is rerun")
+    p.add_argument("--sb3-workers", type=int, default=1,
+                   help="SB3 seeds trained at a time, each in its own process on one CPU "
+                        "thread (default 1; at most the CPU count); changes seconds only")
     p.add_argument("--smoke", action="store_true", help="every method at a tiny budget (tests)")
     p.add_argument("--out", default="runs/bench-sample-efficiency", help="output directory")
     p.add_argument("--no-plot", action="store_true")
@@ -374,9 +379,11 @@ def peer_settings(method: str, *, total_steps: int, eval_every: int, smoke: bool
 def run_peer(method: str, *, seeds: int, eval_every: int, eval_n: int, lesion_seed: int,
              total_steps: int, smoke: bool, seed_offset: int = 0, log=None,
              overrides: dict | None = None, seed_dir: Path | None = None,
-             key: dict | None = None) -> dict:
-    """brax's trainer, one seed after another (:func:`lapjax.bench.peers.train_peer`),
-    seeds ``seed_offset .. seed_offset + seeds - 1``.
+             key: dict | None = None, sb3_workers: int = 1) -> dict:
+    """brax's or SB3's trainer (:func:`lapjax.bench.peers.train_peer`,
+    :func:`lapjax.bench.sb3_peer.train_sb3`) on seeds ``seed_offset .. seed_offset +
+    seeds - 1``, one after another; SB3's ``sb3_workers`` at a time, each in its own
+    process (SB3 trains on one CPU thread, so a 2-core machine runs two).
 
     With ``seed_dir``, each finished seed's result is written there (``SEED.json``, with
     ``key``: the method's protocol and settings) and a seed found there with the same
@@ -384,28 +391,37 @@ def run_peer(method: str, *, seeds: int, eval_every: int, eval_n: int, lesion_se
     last finished seed."""
     from lapjax.bench import peers, sb3_peer
 
-    curves, params, compile_s = {}, None, []
-    if method not in SB3_VARIANTS:
-        trainer, hp, task = peer_config(method, smoke=smoke, overrides=overrides)
-    for seed in range(seed_offset, seed_offset + seeds):
-        res = _finished_seed(seed_dir, seed, key)
-        if res is not None:
-            if log:
-                log(f"{method} seed {seed}: finished earlier, reusing {seed_dir / f'{seed}.json'}")
-        elif method in SB3_VARIANTS:
-            res = sb3_peer.train_sb3(seed=seed, total_steps=total_steps, eval_every=eval_every,
-                                     lesion_seed=lesion_seed, eval_n=eval_n,
-                                     hparams=_sb3_hparams(method, smoke, overrides),
-                                     method=method)
-        else:
-            res = peers.train_peer(trainer, seed=seed, total_steps=total_steps,
-                                   eval_every=eval_every, lesion_seed=lesion_seed,
-                                   eval_n=eval_n, hparams=hp, **task)
+    wanted = range(seed_offset, seed_offset + seeds)
+    results = {sd: _finished_seed(seed_dir, sd, key) for sd in wanted}
+    todo = [sd for sd in wanted if results[sd] is None]
+    for sd in wanted:
+        if results[sd] is not None and log:
+            log(f"{method} seed {sd}: finished earlier, reusing {seed_dir / f'{sd}.json'}")
+
+    def finish(seed: int, res: dict) -> None:
+        results[seed] = res
         if seed_dir is not None:
             seed_dir.mkdir(parents=True, exist_ok=True)
             tmp = seed_dir / f"{seed}.tmp"
             tmp.write_text(jsonout.dumps({"key": key, "result": res}))
             tmp.replace(seed_dir / f"{seed}.json")
+        if log:
+            log(f"{method} seed {seed}: final eval success "
+                f"{res['curve'][-1]['success_rate']:.3f} ({res.get('wall_s', math.nan):.0f} s)")
+
+    if method in SB3_VARIANTS:
+        train_seeds(sb3_peer.train_sb3, todo, finish, workers=sb3_workers,
+                    total_steps=total_steps, eval_every=eval_every, lesion_seed=lesion_seed,
+                    eval_n=eval_n, hparams=_sb3_hparams(method, smoke, overrides),
+                    method=method)
+    else:  # brax's JAX programs use every core: one seed at a time
+        trainer, hp, task = peer_config(method, smoke=smoke, overrides=overrides)
+        train_seeds(functools.partial(peers.train_peer, trainer), todo, finish,
+                    total_steps=total_steps, eval_every=eval_every, lesion_seed=lesion_seed,
+                    eval_n=eval_n, hparams=hp, **task)
+    curves, params, compile_s = {}, None, []
+    for seed in wanted:
+        res = results[seed]
         # time of an evaluation point = seconds since the call started minus all of the
         # call's compilation (brax compiles during its first epoch, before any point
         # past step 0) and the evaluations so far, so it is training time as the lapjax
@@ -416,15 +432,32 @@ def run_peer(method: str, *, seeds: int, eval_every: int, eval_n: int, lesion_se
                         for p in res["curve"]]
         params = res.get("params_count_total", res.get("params_count"))
         compile_s.append(float(res.get("compile_s", math.nan)))
-        if log:
-            log(f"{method} seed {seed}: final eval success "
-                f"{res['curve'][-1]['success_rate']:.3f} ({res.get('wall_s', math.nan):.0f} s)")
+    at_once = (f"SB3 ran {min(sb3_workers, max(len(todo), 1))} seeds at a time, one CPU thread "
+               "each: " if method in SB3_VARIANTS and sb3_workers > 1 else "")
     return {"method": method,
             "settings": peer_settings(method, total_steps=total_steps, eval_every=eval_every,
                                       smoke=smoke, overrides=overrides),
             "params": params, "compile_s": sum(compile_s) / max(len(compile_s), 1),
             "curves": curves, "episodes": [],
-            "wall_note": "brax runs seeds one after another: wall_s is per seed"}
+            "wall_note": at_once + "a peer's wall_s is per seed"}
+
+
+def train_seeds(fn, seeds, finish, *, workers: int = 1, **kw) -> None:
+    """``finish(seed, fn(seed=seed, **kw))`` for every seed: in this process one after
+    another, or with ``workers`` > 1 that many at a time in spawned processes (``fn`` and
+    ``kw`` picklable), each finished seed handed to ``finish`` as it ends."""
+    if workers > 1 and len(seeds) > 1:
+        import concurrent.futures as cf
+        import multiprocessing
+
+        with cf.ProcessPoolExecutor(min(workers, len(seeds)),
+                                    mp_context=multiprocessing.get_context("spawn")) as pool:
+            jobs = {pool.submit(fn, seed=sd, **kw): sd for sd in seeds}
+            for job in cf.as_completed(jobs):
+                finish(jobs[job], job.result())
+    else:
+        for sd in seeds:
+            finish(sd, fn(seed=sd, **kw))
 
 
 def _finished_seed(seed_dir: Path | None, seed: int, key: dict | None) -> dict | None:
@@ -632,6 +665,10 @@ def _parse(args) -> tuple[list[str], dict, str | None]:
         if not have_sb3:
             note = f"{', '.join(SB3_VARIANTS)} left out: {sb3_peer.INSTALL_HINT}"
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    cpus = os.cpu_count() or 1
+    if not 1 <= args.sb3_workers <= cpus:
+        raise InputError(f"--sb3-workers: got {args.sb3_workers}, allowed 1..{cpus} (the CPU "
+                         "count)")
     bad = [m for m in methods if m not in ALL_METHODS]
     if bad or not methods:
         raise InputError(f"--methods: got {args.methods!r}, allowed a comma-separated subset of "
@@ -815,7 +852,8 @@ def run(args) -> int:
             res = run_peer(m, seeds=seeds, eval_every=eval_every, eval_n=args.eval_n,
                            lesion_seed=args.lesion_seed, total_steps=budget, smoke=args.smoke,
                            seed_offset=args.seed_offset, log=log,
-                           overrides=args.peer_overrides.get(m), seed_dir=seed_dir, key=key)
+                           overrides=args.peer_overrides.get(m), seed_dir=seed_dir, key=key,
+                           sb3_workers=args.sb3_workers)
         else:
             res = run_lapjax(m, s, seeds=seeds, eval_every=eval_every,
                              eval_n=args.eval_n, lesion_seed=args.lesion_seed,
