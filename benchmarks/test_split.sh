@@ -4,6 +4,8 @@
 # every 5k, PPO 1M every 50k. Every method it runs appends a line to
 # docs/results/test_ledger.csv (commit that file with the results). Needs the winners in
 # lapjax/bench/tuned.json (python benchmarks/tune.py score --write) and the peers extra.
+# SB3 trains on one CPU thread, so two of its seeds run at a time (--sb3-workers 2). A
+# method finished earlier into OUT is reused; a peer interrupted between seeds goes on.
 #
 #   bash benchmarks/test_split.sh [OUT]        (default docs/results/test, committed)
 #   python benchmarks/heldout_table.py docs/results/test --png docs/img/test_methods.png
@@ -11,4 +13,4 @@ set -euo pipefail
 OUT=${1:-docs/results/test}
 exec lapjax bench sample-efficiency --split test \
     --methods td3-tuned,sac-tuned,crossq-tuned,brax-sac-tuned,brax-ppo-tuned,sb3-td3-her-tuned \
-    --no-plot --out "$OUT"
+    --sb3-workers 2 --no-plot --out "$OUT"
