@@ -835,8 +835,8 @@ def test_an_interrupted_peer_run_goes_on_from_its_next_seed(tmp_path, monkeypatc
     d = tmp_path / "seeds"
     d.mkdir()
     (d / "5.json").write_text(json.dumps({"key": key, "result": {"curve": []}}))
-    assert se.seeds_done(d, [4, 5], key) == [5]
-    assert se.seeds_done(d, [4, 5], {**key, "settings": {"a": 2}}) == []
+    assert list(se.stored_seeds(d, [4, 5], key)) == [5]
+    assert list(se.stored_seeds(d, [4, 5], {**key, "settings": {"a": 2}})) == []
 
 
 def test_seeds_trained_two_at_a_time_each_reach_their_own_seed():

@@ -378,33 +378,25 @@ def peer_settings(method: str, *, total_steps: int, eval_every: int, smoke: bool
 
 def run_peer(method: str, *, seeds: int, eval_every: int, eval_n: int, lesion_seed: int,
              total_steps: int, smoke: bool, seed_offset: int = 0, log=None,
-             overrides: dict | None = None, seed_dir: Path | None = None,
-             key: dict | None = None, sb3_workers: int = 1) -> dict:
+             overrides: dict | None = None, done: dict | None = None,
+             on_seed=None, sb3_workers: int = 1) -> dict:
     """brax's or SB3's trainer (:func:`lapjax.bench.peers.train_peer`,
     :func:`lapjax.bench.sb3_peer.train_sb3`) on seeds ``seed_offset .. seed_offset +
     seeds - 1``, one after another; SB3's ``sb3_workers`` at a time, each in its own
     process (SB3 trains on one CPU thread, so a 2-core machine runs two).
 
-    With ``seed_dir``, each finished seed's result is written there (``SEED.json``, with
-    ``key``: the method's protocol and settings) and a seed found there with the same
-    ``key`` is reused instead of trained again, so an interrupted run goes on from its
-    last finished seed."""
+    ``done``: {seed: result} of seeds finished earlier, not trained again; ``on_seed(seed,
+    result)`` is called as each other seed finishes (the benchmark stores it there)."""
     from lapjax.bench import peers, sb3_peer
 
     wanted = range(seed_offset, seed_offset + seeds)
-    results = {sd: _finished_seed(seed_dir, sd, key) for sd in wanted}
+    results = {sd: (done or {}).get(sd) for sd in wanted}
     todo = [sd for sd in wanted if results[sd] is None]
-    for sd in wanted:
-        if results[sd] is not None and log:
-            log(f"{method} seed {sd}: finished earlier, reusing {seed_dir / f'{sd}.json'}")
 
     def finish(seed: int, res: dict) -> None:
         results[seed] = res
-        if seed_dir is not None:
-            seed_dir.mkdir(parents=True, exist_ok=True)
-            tmp = seed_dir / f"{seed}.tmp"
-            tmp.write_text(jsonout.dumps({"key": key, "result": res}))
-            tmp.replace(seed_dir / f"{seed}.json")
+        if on_seed:
+            on_seed(seed, res)
         if log:
             log(f"{method} seed {seed}: final eval success "
                 f"{res['curve'][-1]['success_rate']:.3f} ({res.get('wall_s', math.nan):.0f} s)")
@@ -432,8 +424,8 @@ def run_peer(method: str, *, seeds: int, eval_every: int, eval_n: int, lesion_se
                         for p in res["curve"]]
         params = res.get("params_count_total", res.get("params_count"))
         compile_s.append(float(res.get("compile_s", math.nan)))
-    at_once = (f"SB3 ran {min(sb3_workers, max(len(todo), 1))} seeds at a time, one CPU thread "
-               "each: " if method in SB3_VARIANTS and sb3_workers > 1 else "")
+    at_once = (f"SB3 ran up to {sb3_workers} seeds at a time, one CPU thread each: "
+               if method in SB3_VARIANTS and sb3_workers > 1 else "")
     return {"method": method,
             "settings": peer_settings(method, total_steps=total_steps, eval_every=eval_every,
                                       smoke=smoke, overrides=overrides),
@@ -460,23 +452,30 @@ def train_seeds(fn, seeds, finish, *, workers: int = 1, **kw) -> None:
             finish(sd, fn(seed=sd, **kw))
 
 
-def _finished_seed(seed_dir: Path | None, seed: int, key: dict | None) -> dict | None:
-    """The stored result of ``seed`` in ``seed_dir`` if it was trained with ``key``."""
-    path = None if seed_dir is None else seed_dir / f"{seed}.json"
-    if path is None or not path.exists():
-        return None
-    stored = json.loads(path.read_text())
-    if stored.get("key") != json.loads(jsonout.dumps(key)):
-        return None
-    res = stored["result"]
-    # strict JSON stored an undefined statistic (NaN) as null
-    res["curve"] = [{f: math.nan if x is None else x for f, x in pt.items()} for pt in res["curve"]]
-    return res
+def _nan_for_null(points: list[dict]) -> list[dict]:
+    """Curve points read back from strict JSON, which stored an undefined statistic (NaN)
+    as null."""
+    return [{f: math.nan if x is None else x for f, x in pt.items()} for pt in points]
 
 
-def seeds_done(seed_dir: Path, seeds, key: dict) -> list[int]:
-    """The seeds of ``seeds`` whose results ``seed_dir`` holds for ``key``."""
-    return [sd for sd in seeds if _finished_seed(seed_dir, sd, key) is not None]
+def stored_seeds(seed_dir: Path, seeds, key: dict) -> dict[int, dict]:
+    """{seed: result} of the seeds of ``seeds`` that ``seed_dir`` holds for ``key`` (a
+    peer's finished seeds, ``SEED.json``, each with the method's protocol and settings)."""
+    want, out = json.loads(jsonout.dumps(key)), {}
+    for sd in seeds:
+        path = seed_dir / f"{sd}.json"
+        stored = json.loads(path.read_text()) if path.exists() else {}
+        if stored.get("key") == want:
+            out[sd] = {**stored["result"], "curve": _nan_for_null(stored["result"]["curve"])}
+    return out
+
+
+def store_seed(seed_dir: Path, key: dict, seed: int, res: dict) -> None:
+    """Write one finished seed's result for :func:`stored_seeds` (atomically)."""
+    seed_dir.mkdir(parents=True, exist_ok=True)
+    tmp = seed_dir / f"{seed}.tmp"
+    tmp.write_text(jsonout.dumps({"key": key, "result": res}))
+    tmp.replace(seed_dir / f"{seed}.json")
 
 
 # --------------------------------------------------------------------------- statistics
@@ -822,8 +821,7 @@ def run(args) -> int:
             if old.get("protocol") == proto and old.get("settings") == wanted:
                 log(f"{m}: finished earlier with the same protocol and settings, reusing {path}")
                 # strict JSON stored an undefined statistic (NaN) as null
-                old["curves"] = {int(k): [{f: math.nan if x is None else x for f, x in p.items()}
-                                          for p in v] for k, v in old["curves"].items()}
+                old["curves"] = {int(k): _nan_for_null(v) for k, v in old["curves"].items()}
                 old["method"] = m  # its settings are this method's, whatever it was called then
                 old["episodes"] = [[m] + row[1:] for row in old.get("episodes", [])]
                 results.append(old)
@@ -842,17 +840,19 @@ def run(args) -> int:
         # seed still meets the test split once)
         seed_dir = path.with_suffix(".seeds")
         key = {"protocol": proto, "settings": wanted}
-        done = (seeds_done(seed_dir, range(args.seed_offset, args.seed_offset + seeds), key)
-                if m in PEER_METHODS else [])
+        done = (stored_seeds(seed_dir, range(args.seed_offset, args.seed_offset + seeds), key)
+                if m in PEER_METHODS else {})
         if done:
-            log(f"{m}: {len(done)} of {seeds} seeds finished earlier ({seed_dir}); going on")
+            log(f"{m}: seeds {', '.join(map(str, done))} finished earlier ({seed_dir}); "
+                "going on")
         # before it starts: an interrupted run is recorded too
         record("resumed" if done else "started")
         if m in PEER_METHODS:
             res = run_peer(m, seeds=seeds, eval_every=eval_every, eval_n=args.eval_n,
                            lesion_seed=args.lesion_seed, total_steps=budget, smoke=args.smoke,
                            seed_offset=args.seed_offset, log=log,
-                           overrides=args.peer_overrides.get(m), seed_dir=seed_dir, key=key,
+                           overrides=args.peer_overrides.get(m), done=done,
+                           on_seed=functools.partial(store_seed, seed_dir, key),
                            sb3_workers=args.sb3_workers)
         else:
             res = run_lapjax(m, s, seeds=seeds, eval_every=eval_every,
