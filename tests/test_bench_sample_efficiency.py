@@ -442,7 +442,9 @@ def test_the_default_methods_leave_sb3_out_without_its_extra(monkeypatch, capsys
     args = _args(tmp_path)
     methods, _, note = se._parse(args)
     assert methods == [m for m in se.DEFAULT_METHODS if not m.startswith("sb3-")]
-    assert note == "sb3-td3-her, sb3-td3-her-paper left out: pip install 'lapjax[peers]'"
+    # every SB3 method, the tuned winner too once tuned.json holds it
+    assert list(se.SB3_VARIANTS)[:2] == ["sb3-td3-her", "sb3-td3-her-paper"]
+    assert note == f"{', '.join(se.SB3_VARIANTS)} left out: pip install 'lapjax[peers]'"
     assert capsys.readouterr().err == "", "printed by run, once every flag is valid"
 
 
